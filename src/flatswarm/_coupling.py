@@ -1,0 +1,155 @@
+"""Coupling terms Δ(X) on the joint state (paper Def. 1 and Def. 2), their graph and their checks.
+
+Indices: subsystems are 0-based; orders are 1-based as in the paper. ``delta(X)[i, k-1]`` is Δ^i_k.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import NonFiniteError, ShapeError, StructureError
+from ._types import Adjacency, Array, JointState
+
+Structure = Literal["lower", "strong"]
+STRUCTURES: tuple[str, ...] = ("lower", "strong")
+
+
+@dataclass(frozen=True)
+class Coupling:
+    """A coupling Δ(X) whose structure is declared and can be checked.
+
+    Args:
+        delta: ``delta(X) -> (N, r, m)`` with X of shape (N, r, m). Row i, order k is Δ^i_k.
+        structure: ``"lower"`` (Def. 1: Δ^i_k may use x_{≤k} of anyone and x^j_{k+1} for j < i) or
+            ``"strong"`` (Def. 2: Δ^i_k uses x_{≤k} only). The index order is the acyclic order.
+        graph: optional ``graph(X) -> (N, N) bool`` with ``A[j, i]`` True iff Δ^i depends on x^j
+            (edge (j, i), no self-loops). Without it the graph is read off the Jacobian of Δ.
+        row: optional ``row(X, i) -> (r, m)`` equal to ``delta(X)[i]`` but cheaper; it is what one
+            vehicle evaluates, and what the top-down pass of a lower-triangular map calls.
+        acts_on: the 1-based orders k at which Δ_k can be nonzero (default: all). Orders not listed
+            are skipped by the flat map, and the validator checks they are zero.
+        sampler: optional ``sampler(key, n) -> (n, r, m)`` giving states inside the coupling's
+            domain, used to probe the structure. Default: standard normal.
+        name: label for messages.
+    """
+
+    delta: Callable[[JointState], Array]
+    structure: Structure = "lower"
+    graph: Callable[[JointState], Adjacency] | None = None
+    row: Callable[[JointState, Array], Array] | None = None
+    acts_on: tuple[int, ...] | None = None
+    sampler: Callable[[Array, int], JointState] | None = None
+    name: str = "coupling"
+
+    def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise StructureError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
+        if not callable(self.delta):
+            raise ShapeError("delta must be a callable delta(X) -> (N, r, m)")
+        if self.acts_on is not None:
+            orders = tuple(sorted({int(k) for k in self.acts_on}))
+            if any(k < 1 for k in orders):
+                raise ShapeError(f"acts_on holds 1-based orders >= 1, got {self.acts_on}")
+            object.__setattr__(self, "acts_on", orders)
+
+    # -- evaluation -----------------------------------------------------------------------
+    def delta_row(self, X: JointState, i: Array) -> Array:
+        """Δ^i(X), shape (r, m)."""
+        if self.row is not None:
+            return self.row(X, i)
+        return self.delta(X)[i]
+
+    def orders(self, r: int) -> tuple[int, ...]:
+        """1-based orders at which Δ acts, clipped to 1..r."""
+        if self.acts_on is None:
+            return tuple(range(1, r + 1))
+        return tuple(k for k in self.acts_on if k <= r)
+
+    def adjacency(self, X: JointState) -> np.ndarray:
+        """The coupling graph G(X) as a boolean (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
+        if self.graph is not None:
+            A = np.array(self.graph(jnp.asarray(X)), dtype=bool)
+        else:
+            A = np.array(dependency_pattern(self.delta, X).any(axis=(1, 3)).T)  # [j, i]
+        np.fill_diagonal(A, False)
+        return A
+
+    # -- checks ---------------------------------------------------------------------------
+    def validate(self, X: JointState) -> None:
+        """Probe the Jacobian of Δ at X and raise :class:`StructureError` on any violation.
+
+        Checks: the declared structure, the declared ``acts_on`` orders, and that a supplied
+        ``graph`` contains every dependency the Jacobian shows.
+        """
+        X = jnp.asarray(X, dtype=jnp.float64)
+        N, r, m = X.shape
+        out = jnp.asarray(self.delta(X))
+        if out.shape != (N, r, m):
+            raise ShapeError(
+                f"{self.name}: delta(X) must return shape (N, r, m) = {(N, r, m)}, got {out.shape}"
+            )
+        if not bool(jnp.all(jnp.isfinite(out))):
+            i, k = np.argwhere(~np.isfinite(np.asarray(out)))[0][:2]
+            raise NonFiniteError(
+                f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}"
+            )
+        if self.row is not None:
+            rows = jnp.stack([self.row(X, jnp.asarray(i)) for i in range(N)])
+            err = float(jnp.max(jnp.abs(rows - out)))
+            if not err <= 1e-9 * max(1.0, float(jnp.max(jnp.abs(out)))):
+                i = int(np.argmax(np.abs(np.asarray(rows - out)).max(axis=(1, 2))))
+                raise StructureError(
+                    f"{self.name}: row(X, i) differs from delta(X)[i] at subsystem i={i} "
+                    f"(max error {err:.3g})"
+                )
+        dep = dependency_pattern(self.delta, X)  # (i, k, j, s), 0-based k and s
+        acting = set(self.orders(r))
+        for i, k, j, s in np.argwhere(dep):
+            bad_order = (k + 1) not in acting
+            if self.structure == "strong":
+                allowed = s <= k
+            else:
+                allowed = s <= k or (s == k + 1 and j < i)
+            if bad_order:
+                raise StructureError(
+                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) is nonzero-"
+                    f"dependent on subsystem j={j}, substate order {s + 1}, but acts_on="
+                    f"{self.acts_on} excludes order {k + 1}"
+                )
+            if not allowed:
+                rule = (
+                    "strong lower-triangular coupling allows only substate orders <= k"
+                    if self.structure == "strong"
+                    else "lower-triangular coupling allows orders <= k of any subsystem, and "
+                    "order k+1 only of subsystems j < i"
+                )
+                raise StructureError(
+                    f"{self.name}: declared '{self.structure}', but Δ^{i}_{k + 1} (subsystem "
+                    f"i={i}, order k={k + 1}) depends on subsystem j={j}, substate order {s + 1}"
+                    f" (x^{j}_{s + 1}); {rule}"
+                )
+        if self.graph is not None:
+            A = np.array(self.graph(X), dtype=bool)
+            if A.shape != (N, N):
+                raise ShapeError(f"{self.name}: graph(X) must have shape (N, N), got {A.shape}")
+            needed = np.array(dep.any(axis=(1, 3)).T)
+            np.fill_diagonal(needed, False)
+            missing = np.argwhere(needed & ~A)
+            if len(missing):
+                j, i = missing[0]
+                raise StructureError(
+                    f"{self.name}: graph(X) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
+                )
+
+
+def dependency_pattern(delta: Callable[[JointState], Array], X: JointState) -> np.ndarray:
+    """Boolean pattern ``dep[i, k, j, s]``: Δ^i_{k+1} depends on x^j_{s+1} at X (0-based k, s)."""
+    X = jnp.asarray(X, dtype=jnp.float64)
+    J = np.asarray(jax.jacfwd(delta)(X))  # (N, r, m, N, r, m)
+    return np.any(J != 0, axis=(2, 5))

@@ -1,0 +1,21 @@
+"""Library subsystems: integrator chains, the unicycle, the planar quadrotor, and random systems."""
+
+from ._chain import integrator_chain
+from ._downwash import downwash_coupling, downwash_force, downwash_torque
+from ._quadrotor import QuadrotorParams, load_quadrotor_params, planar_quadrotor
+from ._random import random_coupling, random_network, random_subsystem
+from ._unicycle import unicycle
+
+__all__ = [
+    "QuadrotorParams",
+    "downwash_coupling",
+    "downwash_force",
+    "downwash_torque",
+    "integrator_chain",
+    "load_quadrotor_params",
+    "planar_quadrotor",
+    "random_coupling",
+    "random_network",
+    "random_subsystem",
+    "unicycle",
+]

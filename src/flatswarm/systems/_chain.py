@@ -1,0 +1,22 @@
+"""The r-fold integrator chain: ẋ_k = x_{k+1}, ẋ_r = u."""
+
+from __future__ import annotations
+
+from .._subsystem import PureFeedbackSystem
+from .._types import Array
+
+
+def _shift(*xs: Array) -> Array:
+    return xs[-1]
+
+
+def integrator_chain(relative_degree: int, block_dim: int = 1) -> PureFeedbackSystem:
+    """Chain of r integrators per output; f̄_k returns its last argument and h_k returns w."""
+    r = relative_degree
+    return PureFeedbackSystem(
+        relative_degree=r,
+        block_dim=block_dim,
+        dynamics=(_shift,) * r,
+        inverses=(_shift,) * r,
+        name=f"integrator_chain(r={r}, m={block_dim})",
+    )

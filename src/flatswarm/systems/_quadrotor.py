@@ -1,0 +1,113 @@
+"""Planar quadrotor of eq. (2dquad), thrust extended twice: r = 4, m = 2.
+
+x_1 = p, x_2 = v, x_3 = (T, θ), x_4 = (Ṫ, ω), u = (T̈, τ). Parameters live in
+``data/planar_quadrotor.toml``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+
+from .._errors import FlatswarmError
+from .._subsystem import PureFeedbackSystem
+from .._types import Array
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Vehicle and downwash parameters (SI units). Defaults: the paper's table, ρ = 1."""
+
+    mass: float = 1.0
+    inertia: float = 0.1
+    gravity: float = 9.81
+    C1: float = 1.0
+    C2: float = 0.7
+    CD: float = 1.18
+    L: float = 0.3
+    rho: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise FlatswarmError(f"parameter {f.name} must be a number, got {v!r}")
+            v = float(v)
+            if not (v == v and abs(v) != float("inf")):
+                raise FlatswarmError(f"parameter {f.name} must be finite, got {v}")
+            if v < 0 or (v == 0 and f.name != "rho"):  # ρ = 0 switches downwash off
+                raise FlatswarmError(f"parameter {f.name} must be positive, got {v}")
+            object.__setattr__(self, f.name, v)
+
+    @property
+    def C3(self) -> float:
+        """C3 = ½ ρ C_D C1² (appendix)."""
+        return 0.5 * self.rho * self.CD * self.C1**2
+
+    def with_(self, **changes: Any) -> QuadrotorParams:
+        """A copy with some fields changed (validated)."""
+        return replace(self, **changes)
+
+
+def load_quadrotor_params(path: str | Path | None = None, **overrides: float) -> QuadrotorParams:
+    """Read parameters from a TOML file (default: the packaged paper table)."""
+    if path is None:
+        text = (
+            resources.files("flatswarm.systems").joinpath("data/planar_quadrotor.toml").read_text()
+        )
+    else:
+        text = Path(path).read_text()
+    data = tomllib.loads(text)
+    flat = {**data.get("vehicle", {}), **data.get("downwash", {})}
+    flat.update(overrides)
+    known = {f.name for f in fields(QuadrotorParams)}
+    unknown = sorted(set(flat) - known)
+    if unknown:
+        raise FlatswarmError(f"unknown quadrotor parameter(s): {', '.join(unknown)}")
+    return QuadrotorParams(**flat)
+
+
+def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSystem:
+    """The planar quadrotor as a :class:`PureFeedbackSystem`."""
+    p = params if params is not None else load_quadrotor_params()
+    m, inertia, g = p.mass, p.inertia, p.gravity
+
+    def f1(x1: Array, x2: Array) -> Array:
+        return x2
+
+    def f2(x1: Array, x2: Array, x3: Array) -> Array:
+        T, th = x3[0], x3[1]
+        return jnp.stack([-T * jnp.sin(th) / m, T * jnp.cos(th) / m - g])
+
+    def f3(x1: Array, x2: Array, x3: Array, x4: Array) -> Array:
+        return x4
+
+    def f4(x1: Array, x2: Array, x3: Array, x4: Array, u: Array) -> Array:
+        return jnp.stack([u[0], u[1] / inertia])
+
+    def h1(x1: Array, w: Array) -> Array:
+        return w
+
+    def h2(x1: Array, x2: Array, w: Array) -> Array:
+        fx, fy = w[0], w[1] + g
+        return jnp.stack([m * jnp.sqrt(fx**2 + fy**2), jnp.arctan2(-fx, fy)])
+
+    def h3(x1: Array, x2: Array, x3: Array, w: Array) -> Array:
+        return w
+
+    def h4(x1: Array, x2: Array, x3: Array, x4: Array, w: Array) -> Array:
+        return jnp.stack([w[0], inertia * w[1]])
+
+    return PureFeedbackSystem(
+        relative_degree=4,
+        block_dim=2,
+        dynamics=(f1, f2, f3, f4),
+        inverses=(h1, h2, h3, h4),
+        name="planar_quadrotor",
+        params=p,
+    )

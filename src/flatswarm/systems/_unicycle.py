@@ -1,0 +1,35 @@
+"""Unicycle with its speed dynamically extended: x_1 = p, x_2 = (v, θ), u = (a, ω); r = 2, m = 2.
+
+Regular wherever v ≠ 0: D_{x_2} f̄_1 has determinant v.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .._subsystem import PureFeedbackSystem
+from .._types import Array
+
+
+def _f1(p: Array, x2: Array) -> Array:
+    v, th = x2[0], x2[1]
+    return jnp.stack([v * jnp.cos(th), v * jnp.sin(th)])
+
+
+def _f2(p: Array, x2: Array, u: Array) -> Array:
+    return u
+
+
+def _h1(p: Array, w: Array) -> Array:
+    return jnp.stack([jnp.linalg.norm(w), jnp.arctan2(w[1], w[0])])
+
+
+def _h2(p: Array, x2: Array, w: Array) -> Array:
+    return w
+
+
+def unicycle() -> PureFeedbackSystem:
+    """The dynamically extended unicycle (flat output: position)."""
+    return PureFeedbackSystem(
+        relative_degree=2, block_dim=2, dynamics=(_f1, _f2), inverses=(_h1, _h2), name="unicycle"
+    )

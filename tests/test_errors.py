@@ -1,0 +1,154 @@
+"""Every bad input of the core's contract gets one clear error."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flatswarm as fs
+from conftest import stacked_state
+from flatswarm.systems import (
+    downwash_coupling,
+    integrator_chain,
+    load_quadrotor_params,
+    planar_quadrotor,
+    random_coupling,
+    unicycle,
+)
+
+
+@pytest.fixture(scope="module")
+def qnet() -> fs.Network:
+    return fs.Network(planar_quadrotor(), n=3, coupling=downwash_coupling())
+
+
+def test_wrong_shapes(qnet: fs.Network) -> None:
+    with pytest.raises(fs.ShapeError, match=r"X must have shape \(3, 4, 2\), got \(3, 4\)"):
+        qnet.state_to_flat(jnp.zeros((3, 4)))
+    Z = qnet.state_to_flat(stacked_state(3))
+    with pytest.raises(fs.ShapeError, match=r"V must have shape \(3, 2\)"):
+        qnet.flat_to_state(Z, jnp.zeros((2, 2)))
+    with pytest.raises(fs.ShapeError, match=r"k must be an order in 1..5"):
+        qnet.information_set(0, 6, stacked_state(3))
+    with pytest.raises(fs.ShapeError, match=r"i must be a subsystem index in 0..2"):
+        qnet.information_set(3, 1, stacked_state(3))
+
+
+def test_non_finite_input(qnet: fs.Network) -> None:
+    Z = np.asarray(qnet.state_to_flat(stacked_state(3))).copy()
+    Z[1, 2, 0] = np.nan
+    with pytest.raises(fs.NonFiniteError, match=r"Z has a non-finite value at index \(1, 2, 0\)"):
+        qnet.flat_to_state(Z, jnp.zeros((3, 2)))
+
+
+def test_singular_flat_point_named(qnet: fs.Network) -> None:
+    """Free fall of vehicle 0 (a = −g e2): T = 0, so D_x3 f̄_2 is singular at i=0, k=2."""
+    Z = np.asarray(qnet.state_to_flat(stacked_state(3))).copy()
+    Z[0, 2] = [0.0, -9.81]
+    Z[0, 3] = 0.0
+    with pytest.raises(fs.SingularityError, match=r"subsystem i=0, order k=2"):
+        qnet.flat_to_state(Z, jnp.zeros((3, 2)))
+
+
+def test_subsystem_regularity_check() -> None:
+    uni = unicycle()
+    uni.check_regularity(jnp.array([[0.0, 0.0], [1.0, 0.3]]), jnp.zeros(2))
+    with pytest.raises(fs.SingularityError, match=r"order k=1: D_x2 f̄_1 is singular"):
+        uni.check_regularity(jnp.array([[0.0, 0.0], [0.0, 0.3]]), jnp.zeros(2))
+    quad = planar_quadrotor()
+    x = jnp.array([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])  # T = 0
+    with pytest.raises(fs.SingularityError, match=r"order k=2"):
+        quad.check_regularity(x, jnp.zeros(2))
+    net = fs.Network(uni, n=2)
+    X = jnp.array([[[0.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [0.0, 0.0]]])
+    with pytest.raises(fs.SingularityError, match=r"subsystem i=1, order k=1"):
+        net.check_regularity(X, jnp.zeros((2, 2)))
+
+
+def test_inverse_check() -> None:
+    quad = planar_quadrotor()
+    x = jnp.array([[0.0, 1.0], [0.1, 0.0], [9.0, 0.2], [0.1, 0.3]])
+    quad.check_inverses(x, jnp.array([0.5, 0.1]))
+    bad = fs.PureFeedbackSystem(
+        relative_degree=1, block_dim=1, dynamics=(lambda x, u: 2.0 * u,),
+        inverses=(lambda x, w: w,),  # wrong: should be w / 2
+    )  # fmt: skip
+    with pytest.raises(fs.SingularityError, match=r"h_1 does not invert f̄_1"):
+        bad.check_inverses(jnp.zeros((1, 1)), jnp.ones(1))
+
+
+def test_broken_structure_named() -> None:
+    """A lower-triangular coupling declared strong is rejected, naming i, k, j and the order."""
+    lower = random_coupling(0, 4, 3, 1, "lower", density=1.0)
+    fake = fs.Coupling(lower.delta, structure="strong", name="fake")
+    with pytest.raises(
+        fs.StructureError,
+        match=r"declared 'strong', but Δ\^\d_\d \(subsystem i=\d, order k=\d\) depends on "
+        r"subsystem j=\d, substate order \d",
+    ):
+        fs.Network(integrator_chain(3, 1), n=4, coupling=fake)
+
+
+def test_acyclicity_violation_named() -> None:
+    """Same-order dependence on a later subsystem (j > i) breaks Def. 1."""
+
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        # Δ^0_1 reads x^1_2: order k+1 of a subsystem with a larger index.
+        return jnp.zeros_like(X).at[0, 0].set(jnp.sin(X[1, 1]))
+
+    with pytest.raises(
+        fs.StructureError, match=r"Δ\^0_1 \(subsystem i=0, order k=1\) depends on subsystem j=1, "
+        r"substate order 2"
+    ):  # fmt: skip
+        fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, structure="lower"))
+
+
+def test_acts_on_and_graph_checked() -> None:
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        return jnp.zeros_like(X).at[1, 1].set(jnp.tanh(X[0, 0]))  # acts on order 2
+
+    with pytest.raises(fs.StructureError, match=r"acts_on=\(1,\) excludes order 2"):
+        fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, acts_on=(1,)))
+    no_edges = fs.Coupling(delta, graph=lambda X: jnp.zeros((2, 2), bool))
+    with pytest.raises(fs.StructureError, match=r"graph\(X\) lacks edge \(j=0, i=1\)"):
+        fs.Network(integrator_chain(2, 1), n=2, coupling=no_edges)
+    wrong_row = fs.Coupling(delta, row=lambda X, i: jnp.zeros((2, 1)))
+    with pytest.raises(fs.StructureError, match=r"row\(X, i\) differs from delta\(X\)\[i\]"):
+        fs.Network(integrator_chain(2, 1), n=2, coupling=wrong_row)
+
+
+def test_bad_construction() -> None:
+    with pytest.raises(fs.ShapeError, match=r"n \(number of subsystems\) must be an integer >= 1"):
+        fs.Network(integrator_chain(2), n=0)
+    with pytest.raises(fs.ShapeError, match=r"inverses must hold r = 2 callables"):
+        fs.PureFeedbackSystem(relative_degree=2, block_dim=1, dynamics=(abs, abs), inverses=(abs,))
+    with pytest.raises(fs.StructureError, match=r"structure must be one of"):
+        fs.Coupling(lambda X: X, structure="upper")  # type: ignore[arg-type]
+    with pytest.raises(fs.ShapeError, match=r"delta\(X\) must return shape"):
+        fs.Network(integrator_chain(2), n=2, coupling=fs.Coupling(lambda X: X[:, :1]))
+    with pytest.raises(fs.FlatswarmError, match=r"parameter mass must be positive"):
+        load_quadrotor_params(mass=-1.0)
+    with pytest.raises(fs.FlatswarmError, match=r"unknown quadrotor parameter\(s\): wings"):
+        load_quadrotor_params(wings=2.0)
+
+
+def test_non_finite_coupling_named() -> None:
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        return jnp.zeros_like(X).at[1, 0].set(jnp.log(-jnp.abs(X[0, 0]) - 1.0))
+
+    with pytest.raises(fs.NonFiniteError, match=r"non-finite at subsystem i=1, order k=1"):
+        fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta))
+
+
+def test_nan_output_is_raised_not_returned() -> None:
+    """A map that yields NaN at the evaluation point raises, naming subsystem and order."""
+    sub = fs.PureFeedbackSystem(
+        relative_degree=1, block_dim=1, dynamics=(lambda x, u: u,),
+        inverses=(lambda x, w: jnp.sqrt(w - 1.0),),
+    )  # fmt: skip
+    net = fs.Network(sub, n=2)
+    with pytest.raises(fs.FlatswarmError, match=r"subsystem i=1"):
+        net.flat_to_state(jnp.zeros((2, 1, 1)), jnp.array([[2.0], [0.0]]))
+    assert jax.numpy.zeros(1).dtype == jnp.float64

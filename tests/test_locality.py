@@ -1,0 +1,98 @@
+"""Corollaries 1–2: the flat map's sparsity follows the coupling graph."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flatswarm as fs
+from conftest import stacked_state
+from flatswarm.systems import downwash_coupling, planar_quadrotor, random_network
+
+
+def support(net: fs.Network, Z: jnp.ndarray, V: jnp.ndarray) -> np.ndarray:
+    """sup[k-1, i, j]: Φ^i_k has a nonzero derivative with respect to subsystem j's flat data."""
+
+    def full(Z: jnp.ndarray, V: jnp.ndarray) -> jnp.ndarray:
+        X, U = net.pure_flat_to_state(Z, V)
+        return jnp.concatenate([X, U[:, None]], axis=1)  # (N, r+1, m)
+
+    JZ, JV = jax.jacfwd(full, argnums=(0, 1))(Z, V)
+    s = (np.abs(np.asarray(JZ)).sum(axis=(2, 4, 5)) + np.abs(np.asarray(JV)).sum(axis=(2, 4))) != 0
+    return s.transpose(1, 0, 2)
+
+
+@pytest.mark.parametrize("structure", ["lower", "strong"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_support_equals_information_sets(structure: str, seed: int) -> None:
+    N, r, m = 6, 4, 2
+    net = random_network(seed, n=N, relative_degree=r, block_dim=m, structure=structure,
+                         density=0.3)  # fmt: skip
+    X = jax.random.normal(jax.random.PRNGKey(seed), net.state_shape)
+    Z = net.state_to_flat(X)
+    V = 0.1 * jnp.ones((N, m))
+    S = net.information_sets(X)
+    sup = support(net, Z, V)
+    np.testing.assert_array_equal(sup, S)  # generic coupling: the sets are tight
+    A = net.graph(X)
+    anc = fs.ancestors(A)
+    for k in range(1, r + 2):
+        bound = anc if structure == "lower" else fs.k_hop(A, k - 1)
+        assert not (sup[k - 1] & ~bound).any(), f"order {k} leaves its corollary's bound"
+        for i in range(N):
+            assert net.information_set(i, k, X) == np.flatnonzero(S[k - 1, i]).tolist()
+    # Jacobian zero outside the set, exactly.
+    assert np.all(sup <= S)
+
+
+def test_strong_sets_are_k_hop_for_full_coupling() -> None:
+    N, r = 5, 3
+    net = random_network(3, n=N, relative_degree=r, block_dim=1, structure="strong", density=0.4)
+    X = jax.random.normal(jax.random.PRNGKey(0), net.state_shape)
+    A = net.graph(X)
+    for k in range(1, r + 2):
+        expect = [row for row in (np.flatnonzero(r_).tolist() for r_ in fs.k_hop(A, k - 1))]
+        assert [net.information_set(i, k, X) for i in range(N)] == expect
+        assert net.k_hop(X, k - 1) == expect
+
+
+def test_derived_graph_equals_declared() -> None:
+    net = random_network(2, n=5, relative_degree=3, block_dim=2, structure="lower", density=0.4)
+    X = jax.random.normal(jax.random.PRNGKey(1), net.state_shape)
+    assert net.coupling is not None
+    derived = fs.Coupling(net.coupling.delta, structure="lower").adjacency(X)
+    np.testing.assert_array_equal(derived, net.graph(X))
+
+
+def test_quadrotor_sets() -> None:
+    N = 4
+    quad = planar_quadrotor()
+    X = stacked_state(N, seed=2)
+    exact = fs.Network(quad, n=N, coupling=downwash_coupling())
+    # Exact downwash: everyone above is an ancestor; positions and velocities stay local.
+    assert [exact.information_set(i, 5, X) for i in range(N)] == [
+        list(range(i + 1)) for i in range(N)
+    ]
+    assert [exact.information_set(i, 2, X) for i in range(N)] == [[i] for i in range(N)]
+    assert exact.ancestors(X) == [list(range(i + 1)) for i in range(N)]
+    # Approximate: one hop inside the cut-off box only.
+    X = X.at[:, 0, 0].set(jnp.array([0.0, 2.0, 0.1, 2.1]))
+    approx = fs.Network(quad, n=N, coupling=downwash_coupling(mode="approximate"))
+    A = approx.graph(X)
+    assert A.astype(int).tolist() == [[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 0], [0, 0, 0, 0]]
+    assert [approx.information_set(i, 5, X) for i in range(N)] == [[0], [1], [0, 2], [1, 3]]
+    sup = support(approx, approx.state_to_flat(X), jnp.ones((N, 2)))
+    np.testing.assert_array_equal(sup, approx.information_sets(X))
+
+
+def test_graph_helpers() -> None:
+    A = np.zeros((4, 4), dtype=bool)
+    A[0, 1] = A[1, 2] = A[2, 3] = True  # chain 0 -> 1 -> 2 -> 3
+    assert np.flatnonzero(fs.k_hop(A, 1)[3]).tolist() == [2, 3]
+    assert np.flatnonzero(fs.k_hop(A, 2)[3]).tolist() == [1, 2, 3]
+    assert np.flatnonzero(fs.ancestors(A)[3]).tolist() == [0, 1, 2, 3]
+    assert np.flatnonzero(fs.ancestors(A)[0]).tolist() == [0]
+    with pytest.raises(ValueError, match="k must be >= 0"):
+        fs.k_hop(A, -1)
