@@ -67,7 +67,7 @@ def downwash_coupling(
     params: QuadrotorParams | None = None,
     *,
     mode: Mode = "exact",
-    cutoff: tuple[float, float] = (0.5, 2.5),
+    cutoff: tuple[float, float] | Array = (0.5, 2.5),
     torque: bool = False,
 ) -> Coupling:
     """Downwash as a :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
@@ -87,7 +87,8 @@ def downwash_coupling(
     approx = mode == "approximate"
     if mode not in ("exact", "approximate"):
         raise ValueError(f"mode must be 'exact' or 'approximate', got {mode!r}")
-    cx, cy = float(cutoff[0]), float(cutoff[1])
+    # Left as given (float or traced array) so a sweep can vmap over the cut-off.
+    cx, cy = cutoff[0], cutoff[1]
     hover = p.mass * p.gravity
 
     def active(pj: Array, pi: Array) -> Array:

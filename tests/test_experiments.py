@@ -1,0 +1,138 @@
+"""The test bed: scenario checks, the flat LQR, distributed evaluation of Ψ, and the loop."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import flatswarm as fs
+from flatswarm._controller import brunovsky, flat_lqr_gain, local_input
+from flatswarm.experiments import Scenario, reference, simulate
+from flatswarm.experiments._simulation import _check_run
+from flatswarm.systems import downwash_coupling, planar_quadrotor
+
+
+def test_lqr_gain_matches_care() -> None:
+    K = flat_lqr_gain(4, 2)
+    A, B = brunovsky(4, 2)
+    P = scipy.linalg.solve_continuous_are(A, B, 100 * np.eye(8), np.eye(2))
+    np.testing.assert_allclose(K, B.T @ P, rtol=1e-8, atol=1e-10)
+    assert np.linalg.eigvals(A - B @ K).real.max() < 0
+    # Decoupled per axis: x-gains never touch y.
+    assert np.all(K[0, 1::2] == 0) and np.all(K[1, 0::2] == 0)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"vehicles": 0}, r"'vehicles' must be an integer >= 1"),
+        ({"controller": "pid"}, r"'controller' must be one of exact, approximate, nominal"),
+        ({"measurement": "gps"}, r"'measurement' must be one of model, sensor"),
+        ({"speed": float("nan")}, r"'speed' must be finite"),
+        ({"rho": -1.0}, r"'rho' must be >= 0"),
+        ({"duration": 0.0}, r"'duration' must be > 0"),
+        ({"cutoff": (0.5,)}, r"'cutoff' must be two numbers"),
+        ({"cutoff": (0.5, -1.0)}, r"'cutoff' must be > 0"),
+        ({"spacing": 0.0}, r"'spacing': vehicles 0 and 1 fly at the same altitude"),
+        ({"altitudes": (3.0, 2.0, 2.0, 1.0)}, r"'altitudes': vehicles 1 and 2 fly at the same"),
+        ({"altitudes": (3.0, 4.0, 2.0, 1.0)}, r"vehicle 1 is above vehicle 0"),
+        ({"altitudes": (3.0, 2.0)}, r"'altitudes' needs 4 values"),
+    ],
+)
+def test_scenario_rejects(changes: dict[str, object], match: str) -> None:
+    with pytest.raises(fs.FlatswarmError, match=match):
+        Scenario(**changes)  # type: ignore[arg-type]
+
+
+def test_scenario_toml(tmp_path) -> None:
+    good = tmp_path / "s.toml"
+    good.write_text('vehicles = 6\ncontroller = "approximate"\ncutoff = [1.0, 2.0]\n')
+    sc = Scenario.from_toml(good)
+    assert (sc.vehicles, sc.controller, sc.cutoff) == (6, "approximate", (1.0, 2.0))
+    assert Scenario.from_toml(good, vehicles=3).vehicles == 3
+    bad = tmp_path / "bad.toml"
+    bad.write_text("vehicles = 4\nwings = 2\n")
+    with pytest.raises(fs.FlatswarmError, match=r"unknown field\(s\) wings"):
+        Scenario.from_toml(bad)
+    broken = tmp_path / "broken.toml"
+    broken.write_text("vehicles = = 4\n")
+    with pytest.raises(fs.FlatswarmError, match=r"is not valid TOML"):
+        Scenario.from_toml(broken)
+
+
+def _crossing_state(n: int) -> jnp.ndarray:
+    """Vehicles on the reference at the crossing t = T/2, trimmed by the exact flat map."""
+    sc = Scenario(vehicles=n)
+    Z, V = reference(sc)(jnp.asarray(2.4))
+    net = fs.Network(planar_quadrotor(), n=n, coupling=downwash_coupling())
+    return net.flat_to_state(Z, V)[0]
+
+
+@pytest.mark.parametrize("mode", ["exact", "approximate"])
+def test_psi_uses_only_the_information_set(mode: str) -> None:
+    n = 6
+    model = downwash_coupling(mode=mode, cutoff=(0.5, 2.5))  # type: ignore[arg-type]
+    net = fs.Network(planar_quadrotor(), n=n, coupling=model)
+    X = _crossing_state(n)
+    Z = net.state_to_flat(X)
+    V = 0.3 * jax.random.normal(jax.random.PRNGKey(0), (n, 2))
+    U = np.asarray(net.flat_to_state(Z, V)[1])
+    sizes = []
+    for i in range(n):
+        S = net.information_set(i, 5, X)
+        sizes.append(len(S))
+        # Vehicle i alone, from the data of its information set only, gets the same input.
+        u_loc = np.asarray(local_input(planar_quadrotor(), model, i, S, Z, V))
+        np.testing.assert_allclose(u_loc, U[i], rtol=1e-12, atol=1e-12)
+        # Perturbing any vehicle outside the set leaves u^i unchanged to the last bit.
+        for j in sorted(set(range(n)) - set(S)):
+            Zp = Z.at[j].add(0.05).at[j, 0, 0].add(0.1)
+            Vp = V.at[j].add(1.0)
+            Up = np.asarray(net.pure_flat_to_state(Zp, Vp)[1])
+            assert np.array_equal(Up[i], U[i]), (i, j)
+            # ...while perturbing a member does change it (unless it is i's own data only).
+        for j in S:
+            if j != i:
+                Up = np.asarray(net.pure_flat_to_state(Z.at[j, 0, 0].add(0.02), V)[1])
+                assert not np.array_equal(Up[i], U[i]), (i, j)
+    assert max(sizes) > 1  # the crossing couples vehicles, or the test proves nothing
+    if mode == "approximate":
+        assert min(sizes) < n
+
+
+def test_simulation_is_deterministic_and_reports_comm_sets() -> None:
+    sc = Scenario(vehicles=4, controller="approximate", duration=1.0)
+    a, b = simulate(sc), simulate(sc)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert a.comm.shape == (100, 4)
+    # Vehicle 0 is the highest: nobody above it, so it never needs anyone.
+    assert a.comm[:, 0].max() == 0
+    # Vehicles 2 and 3 sit 2 m below their group mates, inside δ̄y = 2.5: one neighbour each.
+    assert np.all(a.comm[:, 2:] >= 1)
+    ex = simulate(sc.with_(controller="exact"))
+    np.testing.assert_array_equal(ex.comm[0], [0, 1, 2, 3])  # every vehicle above
+    nom = simulate(sc.with_(controller="nominal"))
+    assert nom.comm.max() == 0
+
+
+def test_singular_runs_are_flagged() -> None:
+    sc = Scenario(vehicles=2, duration=0.02)
+    X = np.zeros((2, 2, 4, 2))
+    X[..., 0, 1] = [2.0, 1.0]
+    X[..., 2, 0] = 9.81
+    _check_run(sc, X, np.zeros((2, 2, 2)))  # fine
+    Xt = X.copy()
+    Xt[1, 1, 2, 0] = -0.5
+    with pytest.raises(fs.SingularityError, match=r"thrust of vehicle 1 reached -0.5 N <= 0"):
+        _check_run(sc, Xt, np.zeros((2, 2, 2)))
+    Xa = X.copy()
+    Xa[1, 1, 0, 1] = 2.0
+    with pytest.raises(fs.SingularityError, match=r"vehicle 1 reached the altitude of vehicle 0"):
+        _check_run(sc, Xa, np.zeros((2, 2, 2)))
+    Xn = X.copy()
+    Xn[0, 0, 1, 0] = np.nan
+    with pytest.raises(fs.NonFiniteError, match=r"vehicle 0 is non-finite at t=0.01 s"):
+        _check_run(sc, Xn, np.zeros((2, 2, 2)))
