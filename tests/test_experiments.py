@@ -118,6 +118,19 @@ def test_simulation_is_deterministic_and_reports_comm_sets() -> None:
     assert nom.comm.max() == 0
 
 
+def test_result_saves_and_plots(tmp_path) -> None:
+    import json
+
+    from PIL import Image
+
+    res = simulate(Scenario(vehicles=2, controller="nominal", duration=0.5))
+    data = json.loads(res.save(tmp_path / "run.json").read_text())
+    assert data["e_pos"] == res.e_pos
+    assert len(data["series"]["positions"]) == 50
+    with Image.open(res.plot(tmp_path / "run.png")) as im:
+        assert im.format == "PNG" and im.size[0] > 500
+
+
 def test_singular_runs_are_flagged() -> None:
     sc = Scenario(vehicles=2, duration=0.02)
     X = np.zeros((2, 2, 4, 2))

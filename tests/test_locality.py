@@ -96,3 +96,23 @@ def test_graph_helpers() -> None:
     assert np.flatnonzero(fs.ancestors(A)[0]).tolist() == [0]
     with pytest.raises(ValueError, match="k must be >= 0"):
         fs.k_hop(A, -1)
+
+
+def test_graph_as_edge_list() -> None:
+    def delta(X: jnp.ndarray) -> jnp.ndarray:  # 0 -> 1 -> 2 chain on order 1
+        push = jnp.concatenate([jnp.zeros((1, 1)), jnp.tanh(X[:-1, 0])], axis=0)
+        return jnp.stack([push, jnp.zeros_like(push)], axis=1)
+
+    from flatswarm.systems import integrator_chain
+
+    edges = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.array([[0, 1], [1, 2]]))
+    net = fs.Network(integrator_chain(2, 1), n=3, coupling=edges)
+    X = jnp.ones((3, 2, 1))
+    assert net.graph(X).astype(int).tolist() == [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
+    assert net.information_set(2, 3, X) == [0, 1, 2]
+    missing = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.array([[0, 1]]))
+    with pytest.raises(fs.StructureError, match=r"lacks edge \(j=1, i=2\)"):
+        fs.Network(integrator_chain(2, 1), n=3, coupling=missing)
+    wrong = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.zeros((3, 3)))
+    with pytest.raises(fs.ShapeError, match=r"boolean \(N, N\) adjacency or integer \(E, 2\)"):
+        fs.Network(integrator_chain(2, 1), n=3, coupling=wrong)

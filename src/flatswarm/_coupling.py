@@ -28,8 +28,9 @@ class Coupling:
         delta: ``delta(X) -> (N, r, m)`` with X of shape (N, r, m). Row i, order k is Δ^i_k.
         structure: ``"lower"`` (Def. 1: Δ^i_k may use x_{≤k} of anyone and x^j_{k+1} for j < i) or
             ``"strong"`` (Def. 2: Δ^i_k uses x_{≤k} only). The index order is the acyclic order.
-        graph: optional ``graph(X) -> (N, N) bool`` with ``A[j, i]`` True iff Δ^i depends on x^j
-            (edge (j, i), no self-loops). Without it the graph is read off the Jacobian of Δ.
+        graph: optional ``graph(X)`` giving G(X) cheaply, either as a boolean (N, N) adjacency with
+            ``A[j, i]`` True iff Δ^i depends on x^j, or as an integer (E, 2) array of edges (j, i).
+            Self-loops are ignored. Without it the graph is read off the Jacobian of Δ.
         row: optional ``row(X, i) -> (r, m)`` equal to ``delta(X)[i]`` but cheaper; it is what one
             vehicle evaluates, and what the top-down pass of a lower-triangular map calls.
         acts_on: the 1-based orders k at which Δ_k can be nonzero (default: all). Orders not listed
@@ -74,7 +75,7 @@ class Coupling:
     def adjacency(self, X: JointState) -> np.ndarray:
         """The coupling graph G(X) as a boolean (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
         if self.graph is not None:
-            A = np.array(self.graph(jnp.asarray(X)), dtype=bool)
+            A = _as_adjacency(self.graph(jnp.asarray(X)), X.shape[0], self.name)
         else:
             A = np.array(dependency_pattern(self.delta, X).any(axis=(1, 3)).T)  # [j, i]
         np.fill_diagonal(A, False)
@@ -135,9 +136,7 @@ class Coupling:
                     f" (x^{j}_{s + 1}); {rule}"
                 )
         if self.graph is not None:
-            A = np.array(self.graph(X), dtype=bool)
-            if A.shape != (N, N):
-                raise ShapeError(f"{self.name}: graph(X) must have shape (N, N), got {A.shape}")
+            A = _as_adjacency(self.graph(X), N, self.name)
             needed = np.array(dep.any(axis=(1, 3)).T)
             np.fill_diagonal(needed, False)
             missing = np.argwhere(needed & ~A)
@@ -146,6 +145,27 @@ class Coupling:
                 raise StructureError(
                     f"{self.name}: graph(X) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
                 )
+
+
+def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
+    """Boolean (N, N) adjacency from either an adjacency or an integer (E, 2) edge list."""
+    arr = np.asarray(G)
+    if arr.dtype == bool:
+        if arr.shape != (n, n):
+            raise ShapeError(f"{name}: graph(X) adjacency must have shape (N, N), got {arr.shape}")
+        A = arr.copy()
+    elif np.issubdtype(arr.dtype, np.integer) and arr.ndim == 2 and arr.shape[1] == 2:
+        if arr.size and (arr.min() < 0 or arr.max() >= n):
+            raise ShapeError(f"{name}: graph(X) edge (j, i) out of range 0..{n - 1}")
+        A = np.zeros((n, n), dtype=bool)
+        A[arr[:, 0], arr[:, 1]] = True
+    else:
+        raise ShapeError(
+            f"{name}: graph(X) must be a boolean (N, N) adjacency or integer (E, 2) edges (j, i), "
+            f"got dtype {arr.dtype} and shape {arr.shape}"
+        )
+    np.fill_diagonal(A, False)
+    return A
 
 
 def dependency_pattern(delta: Callable[[JointState], Array], X: JointState) -> np.ndarray:

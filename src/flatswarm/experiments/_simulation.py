@@ -6,9 +6,11 @@ approximate cut-offs at once (vmapped), for the sweep.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -100,6 +102,41 @@ class SimulationResult:
     def mean_comm_set(self) -> float:
         """Mean communication-set size over vehicles and steps."""
         return float(self.comm.mean())
+
+    def save(self, path: str | Path) -> Path:
+        """Write the summary and the time series (positions, references, inputs, thrust,
+        downwash, communication sets) to a JSON file."""
+        out = Path(path)
+        series = {
+            name: getattr(self, name).tolist()
+            for name in ("t", "positions", "references", "inputs", "thrust", "downwash", "comm")
+        }
+        out.write_text(json.dumps({**self.summary(), "series": series}))
+        return out
+
+    def plot(self, path: str | Path) -> Path:
+        """Trajectories with references (left) and per-vehicle error over time (right), as PNG."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+        for i in range(self.positions.shape[1]):
+            ax1.plot(self.references[:, i, 0], self.references[:, i, 1], ":", color="grey")
+            ax1.plot(self.positions[:, i, 0], self.positions[:, i, 1], label=f"vehicle {i}")
+            ax2.semilogy(self.t, np.maximum(self.errors[:, i], 1e-12), label=f"vehicle {i}")
+        ax1.set_xlabel("x [m]")
+        ax1.set_ylabel("altitude y [m]")
+        ax2.set_xlabel("time t [s]")
+        ax2.set_ylabel("position error [m]")
+        ax1.set_title(f"{self.scenario.controller}: e_pos = {self.e_pos:.3g} m")
+        ax2.legend(fontsize=7)
+        fig.tight_layout()
+        out = Path(path)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return out
 
     def summary(self) -> dict[str, Any]:
         """Scalars for JSON output."""
