@@ -152,3 +152,47 @@ def test_nan_output_is_raised_not_returned() -> None:
     with pytest.raises(fs.FlatswarmError, match=r"subsystem i=1"):
         net.flat_to_state(jnp.zeros((2, 1, 1)), jnp.array([[2.0], [0.0]]))
     assert jax.numpy.zeros(1).dtype == jnp.float64
+
+
+def test_non_finite_state_and_virtual_input(qnet: fs.Network) -> None:
+    X = np.asarray(stacked_state(3)).copy()
+    X[2, 1, 1] = np.inf
+    with pytest.raises(fs.NonFiniteError, match=r"X has a non-finite value at index \(2, 1, 1\)"):
+        qnet.state_to_flat(X)
+    Z = qnet.state_to_flat(stacked_state(3))
+    with pytest.raises(fs.NonFiniteError, match=r"V has a non-finite value at index \(0, 1\)"):
+        qnet.flat_to_state(Z, jnp.array([[0.0, np.nan], [0.0, 0.0], [0.0, 0.0]]))
+
+
+def test_altitude_order_outside_domain(qnet: fs.Network) -> None:
+    """Vehicle 1 above vehicle 0 breaks the exact model's order: raise, never a wrong answer."""
+    X = np.asarray(stacked_state(3)).copy()
+    X[1, 0, 1] = X[0, 0, 1] + 0.3
+    with pytest.raises(fs.SingularityError, match=r"subsystem i=1 is outside the domain"):
+        qnet.state_to_flat(X)
+    Z = np.asarray(qnet.state_to_flat(stacked_state(3))).copy()
+    Z[2, 0, 1] = Z[1, 0, 1]  # equal altitudes: F_D singular
+    with pytest.raises(fs.SingularityError, match=r"subsystem i=2 is outside the domain"):
+        qnet.flat_to_state(Z, jnp.zeros((3, 2)))
+
+
+def test_jet_incompatible_operation_named() -> None:
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        return jnp.zeros_like(X).at[1, 1].set(jnp.tanh(X[0, 0, 0]))
+
+    with pytest.raises(fs.StructureError, match=r"cannot propagate .*\.at\[\]\.add"):
+        fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, structure="strong"))
+
+
+def test_placeholders_keep_valid_couplings_finite() -> None:
+    """Δ^i_1 = Σ_{j<i} 0.1 / x^j_2 is finite wherever x_2 ≠ 0; the top-down pass must be too."""
+    L = jnp.asarray(np.triu(np.ones((3, 3)), k=1))
+
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        d1 = L.T @ (0.1 / X[:, 1])
+        return jnp.stack([d1, jnp.zeros_like(d1)], axis=1)
+
+    X = jnp.array([[[0.1], [1.0]], [[0.2], [2.0]], [[-0.3], [1.5]]])
+    net = fs.Network(integrator_chain(2, 1), n=3, coupling=fs.Coupling(delta), validate=False)
+    X2, _ = net.flat_to_state(net.state_to_flat(X), jnp.ones((3, 1)))
+    np.testing.assert_allclose(np.asarray(X2), np.asarray(X), atol=1e-12)

@@ -57,6 +57,12 @@ def test_scenario_toml(tmp_path) -> None:
     bad.write_text("vehicles = 4\nwings = 2\n")
     with pytest.raises(fs.FlatswarmError, match=r"unknown field\(s\) wings"):
         Scenario.from_toml(bad)
+    for text, match in (("altitudes = 5\n", "'altitudes' must be a list"),
+                        ("scenario = 5\n", "'scenario' must be a table")):  # fmt: skip
+        wrong = tmp_path / "wrong.toml"
+        wrong.write_text(text)
+        with pytest.raises(fs.FlatswarmError, match=match):
+            Scenario.from_toml(wrong)
     broken = tmp_path / "broken.toml"
     broken.write_text("vehicles = = 4\n")
     with pytest.raises(fs.FlatswarmError, match=r"is not valid TOML"):
@@ -104,8 +110,12 @@ def test_psi_uses_only_the_information_set(mode: str) -> None:
 
 
 def test_simulation_is_deterministic_and_reports_comm_sets() -> None:
+    from flatswarm.experiments._simulation import _compiled
+
     sc = Scenario(vehicles=4, controller="approximate", duration=1.0)
-    a, b = simulate(sc), simulate(sc)
+    a = simulate(sc)
+    _compiled.cache_clear()  # a fresh trace and compile must give the same bits
+    b = simulate(sc)
     np.testing.assert_array_equal(a.positions, b.positions)
     assert a.comm.shape == (100, 4)
     # Vehicle 0 is the highest: nobody above it, so it never needs anyone.

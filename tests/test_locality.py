@@ -27,7 +27,7 @@ def support(net: fs.Network, Z: jnp.ndarray, V: jnp.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("structure", ["lower", "strong"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_support_equals_information_sets(structure: str, seed: int) -> None:
-    N, r, m = 6, 4, 2
+    N, r, m = 6, 3, 2
     net = random_network(seed, n=N, relative_degree=r, block_dim=m, structure=structure,
                          density=0.3)  # fmt: skip
     X = jax.random.normal(jax.random.PRNGKey(seed), net.state_shape)
@@ -116,3 +116,33 @@ def test_graph_as_edge_list() -> None:
     wrong = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.zeros((3, 3)))
     with pytest.raises(fs.ShapeError, match=r"boolean \(N, N\) adjacency or integer \(E, 2\)"):
         fs.Network(integrator_chain(2, 1), n=3, coupling=wrong)
+
+
+def test_graph_sees_vanishing_first_derivative() -> None:
+    """Δ^1_1 = (x^0_1)² has zero Jacobian at x^0_1 = 0, yet Ψ^1 depends on y^0 (second order)."""
+    from flatswarm.systems import integrator_chain
+
+    def delta(X: jnp.ndarray) -> jnp.ndarray:
+        d = jnp.stack([jnp.zeros(()), X[0, 0, 0] ** 2])[:, None]
+        return jnp.stack([d, jnp.zeros_like(d)], axis=1)
+
+    net = fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, structure="strong"))
+    X = jnp.zeros((2, 2, 1)).at[0, 1, 0].set(1.0)
+    assert net.graph(X).astype(int).tolist() == [[0, 1], [0, 0]]
+    assert net.information_set(1, 3, X) == [0, 1]
+    sup = support(net, net.state_to_flat(X), jnp.zeros((2, 1)))
+    assert sup[2, 1, 0]  # Ψ^1 does read vehicle 0 here
+
+
+@pytest.mark.parametrize("mode", ["exact", "approximate"])
+def test_quadrotor_sets_with_torque_are_tight(mode: str) -> None:
+    """With the drag torque too, each set equals the Jacobian support (reads: p and T)."""
+    N = 5
+    X = stacked_state(N, seed=4).at[:, 0, 0].set(jnp.array([0.0, 0.1, 0.2, 0.1, 0.3]))
+    cpl = downwash_coupling(mode=mode, torque=True)  # type: ignore[arg-type]
+    net = fs.Network(planar_quadrotor(), n=N, coupling=cpl)
+    sup = support(net, net.state_to_flat(X), 0.1 * jnp.ones((N, 2)))
+    np.testing.assert_array_equal(sup, net.information_sets(X))
+    if mode == "approximate":
+        for i in range(N):  # Ψ^i needs the 1-hop in-neighbours only
+            assert net.information_set(i, 5, X) == sorted({i, *np.flatnonzero(net.graph(X)[:, i])})

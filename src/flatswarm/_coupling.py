@@ -5,8 +5,9 @@ Indices: subsystems are 0-based; orders are 1-based as in the paper. ``delta(X)[
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import jax
@@ -35,6 +36,12 @@ class Coupling:
             vehicle evaluates, and what the top-down pass of a lower-triangular map calls.
         acts_on: the 1-based orders k at which Δ_k can be nonzero (default: all). Orders not listed
             are skipped by the flat map, and the validator checks they are zero.
+        reads: optional ``{k: (s, ...)}``: the substate orders s of *other* subsystems that Δ^i_k
+            reads (default: every order Def. 1/2 allows). It tightens the information sets, e.g.
+            downwash on v̇ reads positions (s = 1) and thrusts (s = 3) only; the validator checks it.
+        domain: optional ``domain(X) -> (N,) bool``, False where subsystem i is outside the region
+            where Δ is valid (a singularity, or a broken acyclic order). Checked maps raise there.
+        domain_help: what ``domain`` requires, for the error message.
         sampler: optional ``sampler(key, n) -> (n, r, m)`` giving states inside the coupling's
             domain, used to probe the structure. Default: standard normal.
         name: label for messages.
@@ -45,6 +52,9 @@ class Coupling:
     graph: Callable[[JointState], Adjacency] | None = None
     row: Callable[[JointState, Array], Array] | None = None
     acts_on: tuple[int, ...] | None = None
+    reads: Mapping[int, tuple[int, ...]] | None = None
+    domain: Callable[[JointState], Array] | None = None
+    domain_help: str = ""
     sampler: Callable[[Array, int], JointState] | None = None
     name: str = "coupling"
 
@@ -58,6 +68,16 @@ class Coupling:
             if any(k < 1 for k in orders):
                 raise ShapeError(f"acts_on holds 1-based orders >= 1, got {self.acts_on}")
             object.__setattr__(self, "acts_on", orders)
+        if self.reads is not None:
+            reads = {int(k): tuple(sorted({int(s) for s in v})) for k, v in self.reads.items()}
+            for k, ss in reads.items():
+                limit = k + 1 if self.structure == "lower" else k
+                if k < 1 or any(s < 1 or s > limit for s in ss):
+                    raise StructureError(
+                        f"{self.name}: reads[{k}] = {ss} is not allowed by '{self.structure}' "
+                        f"structure (orders 1..{limit})"
+                    )
+            object.__setattr__(self, "reads", reads)
 
     # -- evaluation -----------------------------------------------------------------------
     def delta_row(self, X: JointState, i: Array) -> Array:
@@ -71,6 +91,24 @@ class Coupling:
         if self.acts_on is None:
             return tuple(range(1, r + 1))
         return tuple(k for k in self.acts_on if k <= r)
+
+    def reads_of(self, k: int) -> tuple[int, ...]:
+        """Substate orders of other subsystems that Δ_k may read (declared, or all allowed)."""
+        if self.reads is not None and k in self.reads:
+            return self.reads[k]
+        return tuple(range(1, k + 2 if self.structure == "lower" else k + 1))
+
+    def read_map(self, r: int) -> dict[int, tuple[int, ...]]:
+        """``{k: reads_of(k)}`` for the acting orders k ≤ r, with order r+1 (u) dropped."""
+        return {k: tuple(s for s in self.reads_of(k) if s <= r) for k in self.orders(r)}
+
+    def outside_domain(self, X: JointState) -> int | None:
+        """First subsystem index outside ``domain``, or None."""
+        if self.domain is None:
+            return None
+        ok = np.asarray(self.domain(jnp.asarray(X)), dtype=bool)
+        bad = np.flatnonzero(~ok)
+        return int(bad[0]) if bad.size else None
 
     def adjacency(self, X: JointState) -> np.ndarray:
         """The coupling graph G(X) as a boolean (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
@@ -101,7 +139,8 @@ class Coupling:
                 f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}"
             )
         if self.row is not None:
-            rows = jnp.stack([self.row(X, jnp.asarray(i)) for i in range(N)])
+            row = self.row
+            rows = jax.vmap(lambda i: row(X, i))(jnp.arange(N))
             err = float(jnp.max(jnp.abs(rows - out)))
             if not err <= 1e-9 * max(1.0, float(jnp.max(jnp.abs(out)))):
                 i = int(np.argmax(np.abs(np.asarray(rows - out)).max(axis=(1, 2))))
@@ -117,6 +156,12 @@ class Coupling:
                 allowed = s <= k
             else:
                 allowed = s <= k or (s == k + 1 and j < i)
+            if not bad_order and allowed and j != i and (s + 1) not in self.reads_of(k + 1):
+                raise StructureError(
+                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) depends on "
+                    f"subsystem j={j}, substate order {s + 1}, which reads[{k + 1}] = "
+                    f"{self.reads_of(k + 1)} excludes"
+                )
             if bad_order:
                 raise StructureError(
                     f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) is nonzero-"
@@ -137,7 +182,8 @@ class Coupling:
                 )
         if self.graph is not None:
             A = _as_adjacency(self.graph(X), N, self.name)
-            needed = np.array(dep.any(axis=(1, 3)).T)
+            # At X itself: a state-dependent graph may differ at the perturbed probes.
+            needed = np.array(dependency_pattern(self.delta, X, probes=0).any(axis=(1, 3)).T)
             np.fill_diagonal(needed, False)
             missing = np.argwhere(needed & ~A)
             if len(missing):
@@ -168,8 +214,29 @@ def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
     return A
 
 
-def dependency_pattern(delta: Callable[[JointState], Array], X: JointState) -> np.ndarray:
-    """Boolean pattern ``dep[i, k, j, s]``: Δ^i_{k+1} depends on x^j_{s+1} at X (0-based k, s)."""
+#: Relative size of the perturbations at which the Jacobian pattern is also read.
+PROBE_EPS = 1e-3
+
+
+@lru_cache(maxsize=64)
+def _jitted_jacobian(delta: Callable[[JointState], Array]) -> Callable[[JointState], Array]:
+    return jax.jit(jax.jacfwd(delta))
+
+
+def dependency_pattern(
+    delta: Callable[[JointState], Array], X: JointState, probes: int = 2
+) -> np.ndarray:
+    """Boolean pattern ``dep[i, k, j, s]``: Δ^i_{k+1} depends on x^j_{s+1} near X (0-based k, s).
+
+    The paper's graph counts any derivative order, so a first derivative that vanishes at X alone
+    (Δ = (x^j)² at x^j = 0) must not hide the edge: the pattern is the union of the Jacobian's
+    nonzeros at X and at ``probes`` small seeded perturbations of it.
+    """
     X = jnp.asarray(X, dtype=jnp.float64)
-    J = np.asarray(jax.jacfwd(delta)(X))  # (N, r, m, N, r, m)
-    return np.any(J != 0, axis=(2, 5))
+    jac = _jitted_jacobian(delta)  # one compile per coupling and shape
+    dep = np.any(np.asarray(jac(X)) != 0, axis=(2, 5))
+    scale = PROBE_EPS * (1.0 + jnp.abs(X))
+    for key in jax.random.split(jax.random.PRNGKey(0), probes):
+        Xp = X + scale * jax.random.normal(key, X.shape, dtype=X.dtype)
+        dep |= np.any(np.asarray(jac(Xp)) != 0, axis=(2, 5))
+    return dep

@@ -120,14 +120,16 @@ def build_flat_to_state(
         step = step_row if row is not None else step_all
 
         def top_down(Xs: Array, dS: Array) -> Array:
-            n1, N, _, m = Xs.shape
+            N = Xs.shape[1]
 
             def body(carry: Array, i: Array) -> tuple[Array, None]:
                 onehot = (jnp.arange(N) == i).astype(Xs.dtype)
                 new = step(Xs, dS, carry, onehot, i)
                 return carry + onehot[None, :, None] * (new - carry), None
 
-            init = jnp.zeros((n1, N, m), Xs.dtype)
+            # Start from the uncoupled values, not zeros: rows j ≥ i are never read by row i, but a
+            # coupling evaluated on them (1/T, say) must stay finite.
+            init = _jet_series(lambda Xp, dp: jax.vmap(own)(Xp, dp), (Xs, dS))
             out, _ = jax.lax.scan(body, init, jnp.arange(N))
             return out
 

@@ -6,6 +6,7 @@ input, call them, and turn a non-finite or singular result into an error naming 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from . import _graph
 from ._coupling import Coupling
-from ._errors import NonFiniteError, ShapeError, SingularityError
+from ._errors import NonFiniteError, ShapeError, SingularityError, StructureError
 from ._flatmap import build_flat_to_state, build_state_to_flat, build_vector_field, stage_kinds
 from ._subsystem import SINGULAR_RCOND, PureFeedbackSystem
 from ._types import Array, FlatState, JointInput, JointState, VirtualInput
@@ -72,9 +73,30 @@ class Network:
         object.__setattr__(self, "_maps", maps)
         size = self.n * sub.relative_degree * sub.block_dim
         do = self.validate if self.validate is not None else size <= AUTO_VALIDATE_SIZE
-        if cpl is not None and do:
-            for X in self.probe_states(3):
-                cpl.validate(X)
+        if self.validate is None and not do and cpl is not None:
+            warnings.warn(
+                f"N·r·m = {size} > {AUTO_VALIDATE_SIZE}: the coupling's structure is not probed; "
+                "pass validate=True to force it",
+                stacklevel=2,
+            )
+        if do:
+            probes = self.probe_states(3)
+            if cpl is not None:
+                for X in probes:
+                    cpl.validate(X)
+            self._probe_jet(probes[0])
+
+    def _probe_jet(self, X: Array) -> None:
+        """Trace the maps once so that an operation jet cannot handle fails here, clearly."""
+        try:
+            Z, _ = self.pure_state_to_flat(X, None)
+            self.pure_flat_to_state(Z, jnp.zeros((self.n, self.m)))
+        except (KeyError, TypeError, NotImplementedError) as exc:
+            raise StructureError(
+                f"the subsystem or coupling uses an operation that Taylor-mode AD "
+                f"(jax.experimental.jet) cannot propagate ({type(exc).__name__}: {exc}); use "
+                "masks, jnp.where or .at[].add instead of .at[].set, and no lax.cond/scan/sort"
+            ) from None
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -130,6 +152,7 @@ class Network:
         """Joint dynamics f(X, U), shape (N, r, m)."""
         X = _as_float("X", X, self.state_shape)
         U = _as_float("U", U, (self.n, self.m))
+        self._check_domain(X)
         out = self.pure_vector_field(X, U)
         self._check_finite("vector field", out)
         return out
@@ -137,6 +160,7 @@ class Network:
     def state_to_flat(self, X: JointState) -> FlatState:
         """Λ: state X (N, r, m) -> flat state Z (N, r, m); Z[i, q] is the q-th derivative of y^i."""
         X = _as_float("X", X, self.state_shape)
+        self._check_domain(X)
         Z, _ = self.pure_state_to_flat(X, None)
         self._check_finite("flat state Z", Z)
         return Z
@@ -145,6 +169,7 @@ class Network:
         """(X, U) -> (Z, V) with V = y^(r), shape (N, m)."""
         X = _as_float("X", X, self.state_shape)
         U = _as_float("U", U, (self.n, self.m))
+        self._check_domain(X)
         Z, V = self.pure_state_to_flat(X, U)
         assert V is not None
         self._check_finite("flat state Z", Z)
@@ -161,9 +186,11 @@ class Network:
         Z = _as_float("Z", Z, self.state_shape)
         V = _as_float("V", V, (self.n, self.m))
         X, U = self.pure_flat_to_state(Z, V)
+        # A singular point is the usual cause of non-finite higher orders: name it first.
         self._check_regular(X, U)
         self._check_finite("state X", X)
         self._check_finite("input U", U[:, None], order_offset=self.r)
+        self._check_domain(X)
         return X, U
 
     def check_regularity(
@@ -176,13 +203,23 @@ class Network:
 
     def _check_regular(self, X: Array, U: Array, *, rcond: float = SINGULAR_RCOND) -> None:
         rc = np.asarray(self._maps["regularity"](X, U))  # type: ignore[operator]
-        bad = ~(np.isfinite(rc) & (rc >= rcond))
+        bad = np.isfinite(rc) & (rc < rcond)  # non-finite entries: reported by _check_finite
         if bad.any():
             i, k = (int(v) for v in np.argwhere(bad)[0])
             raise SingularityError(
                 f"singular point: subsystem i={i}, order k={k + 1}: the Jacobian of f̄_{k + 1} "
                 f"with respect to {'u' if k + 1 == self.r else f'x_{k + 2}'} is singular "
                 f"(reciprocal condition {rc[i, k]:.3g}); Assumption 1 fails there"
+            )
+
+    def _check_domain(self, X: Array) -> None:
+        if self.coupling is None:
+            return
+        i = self.coupling.outside_domain(X)
+        if i is not None:
+            raise SingularityError(
+                f"subsystem i={i} is outside the domain of {self.coupling.name}: "
+                f"{self.coupling.domain_help or 'domain(X) is False there'}"
             )
 
     def _check_finite(self, what: str, A: Array, *, order_offset: int = 0) -> None:
@@ -216,11 +253,9 @@ class Network:
         """All S^i_k as a boolean array (r+1, N, N); ``S[k-1, i, j]``: Φ^i_k needs subsystem j."""
         A = self.graph(X)
         if self.coupling is None:
-            acting: tuple[int, ...] = ()
-            structure = "strong"
-        else:
-            acting, structure = self.coupling.orders(self.r), self.coupling.structure
-        return _graph.information_sets(A, self.r, acting, structure)
+            return _graph.information_sets(A, self.r, {}, "strong")
+        cpl = self.coupling
+        return _graph.information_sets(A, self.r, cpl.read_map(self.r), cpl.structure)
 
     def information_set(self, i: int, k: int, X: JointState) -> list[int]:
         """Sorted 0-based indices of the subsystems whose flat data Φ^i_k needs at X.

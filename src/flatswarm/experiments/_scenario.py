@@ -103,6 +103,10 @@ class Scenario:
         if self.dt > self.duration:
             raise FlatswarmError(f"scenario field 'dt' ({self.dt}) exceeds 'duration'")
         if self.altitudes is not None:
+            if not isinstance(self.altitudes, (tuple, list)):
+                raise FlatswarmError(
+                    f"scenario field 'altitudes' must be a list of numbers, got {self.altitudes!r}"
+                )
             alts = tuple(_number("altitudes", a) for a in self.altitudes)
             if len(alts) != n:
                 raise FlatswarmError(
@@ -163,7 +167,10 @@ class Scenario:
             raise FlatswarmError(f"scenario file '{p}' cannot be read: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise FlatswarmError(f"scenario file '{p}' is not valid TOML: {exc}") from None
-        data = {**data.get("scenario", {}), **{k: v for k, v in data.items() if k != "scenario"}}
+        table = data.get("scenario", {})
+        if not isinstance(table, dict):
+            raise FlatswarmError(f"scenario file '{p}': 'scenario' must be a table, got {table!r}")
+        data = {**table, **{k: v for k, v in data.items() if k != "scenario"}}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

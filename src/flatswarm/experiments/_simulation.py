@@ -192,7 +192,8 @@ def _compiled(sc: Scenario) -> Callable[[Array], dict[str, Array]]:
             innov = acc - obs[:, 0]
             obs_next = obs + dt * jnp.stack([obs[:, 1] + lo * innov, V + lo2 * innov], axis=1)
             dw = plant_cpl.delta(X)[:, 1, 1] * params.mass
-            rec = {"U": U, "graph": graph(X), "downwash": dw}
+            assert plant_cpl.domain is not None
+            rec = {"U": U, "graph": graph(X), "downwash": dw, "domain": plant_cpl.domain(X)}
             return U, obs_next, rec
 
         obs0 = jnp.stack([plant(X0, jnp.zeros((n, 2)))[:, 1], jnp.zeros((n, 2))], axis=1)
@@ -204,9 +205,21 @@ def _compiled(sc: Scenario) -> Callable[[Array], dict[str, Array]]:
     return jax.jit(run)
 
 
-def _check_run(sc: Scenario, X: np.ndarray, U: np.ndarray) -> None:
-    """Raise if the run left the model's valid region: non-finite, T ≤ 0, or altitudes met."""
+def _check_run(
+    sc: Scenario, X: np.ndarray, U: np.ndarray, domain: np.ndarray | None = None
+) -> None:
+    """Raise at the first step that left the model's valid region: vehicles meeting in altitude
+    (downwash singular, order broken), non-finite values, or T ≤ 0.
+
+    ``domain`` (K, N) is the plant coupling's domain flag at the state *before* each step.
+    """
     t = sc.dt * np.arange(1, X.shape[0] + 1)
+    if domain is not None and not domain.all():
+        k, i = np.argwhere(~domain)[0]
+        raise SingularityError(
+            f"vehicle {i} reached the altitude of vehicle {i - 1} at t={sc.dt * k:.2f} s: "
+            "downwash F_D is singular at equal altitude and the coupling order breaks"
+        )
     bad = ~np.isfinite(X).all(axis=(2, 3)) | ~np.isfinite(U).all(axis=2)
     if bad.any():
         k, i = np.argwhere(bad)[0]
@@ -230,13 +243,13 @@ def _check_run(sc: Scenario, X: np.ndarray, U: np.ndarray) -> None:
 
 def _comm_sizes(sc: Scenario, graphs: np.ndarray) -> np.ndarray:
     """Size of S^i_{r+1} \\ {i} at every step from the model's graph, (K, N)."""
-    if sc.controller == "nominal":
+    model = _model_coupling(sc, sc.cutoff)
+    if model is None:
         return np.zeros(graphs.shape[:2], dtype=np.int64)
-    structure = "lower" if sc.controller == "exact" else "strong"
-    acting = (2, 4) if sc.torque else (2,)
+    reads = model.read_map(4)
     out = np.empty(graphs.shape[:2], dtype=np.int64)
     for k, A in enumerate(graphs):
-        S = _graph.information_sets(A, 4, acting, structure)[-1]
+        S = _graph.information_sets(A, 4, reads, model.structure)[-1]
         out[k] = S.sum(axis=1) - 1
     return out
 
@@ -245,7 +258,7 @@ def _result(
     sc: Scenario, raw: dict[str, np.ndarray], cutoff: tuple[float, float]
 ) -> SimulationResult:
     X, U = raw["X"], raw["U"]
-    _check_run(sc, X, U)
+    _check_run(sc, X, U, raw["domain"])
     return SimulationResult(
         scenario=sc.with_(cutoff=cutoff),
         t=sc.dt * np.arange(1, sc.steps + 1),

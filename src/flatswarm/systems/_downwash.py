@@ -69,6 +69,7 @@ def downwash_coupling(
     mode: Mode = "exact",
     cutoff: tuple[float, float] | Array = (0.5, 2.5),
     torque: bool = False,
+    min_gap: float = 1e-3,
 ) -> Coupling:
     """Downwash as a :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
 
@@ -79,6 +80,7 @@ def downwash_coupling(
             inside the cut-off box −δ̄ ≺ δ ≺ δ̄ (strongly lower-triangular: reads positions only).
         cutoff: δ̄ = (δ̄x, δ̄y) [m] for the approximate mode.
         torque: also apply τ_D on ω̇ (order 4).
+        min_gap: smallest vertical separation [m] inside the validity domain (NOTES.md item 10).
 
     The index order must be the altitude order (index 0 highest) for the exact mode to be
     lower-triangular; equal altitudes under downwash are singular (F_D ~ 1/δy).
@@ -133,13 +135,34 @@ def downwash_coupling(
         X = X.at[:, 0, 0].set(x).at[:, 0, 1].set(y)
         return X.at[:, 2, 0].set(hover * (1 + 0.2 * X[:, 2, 0]))
 
+    def domain(X: Array) -> Array:
+        pos = X[:, 0]
+        if approx:  # strong: any order, but F̂_D diverges as δy → 0 inside the box
+            d = pos[:, None] - pos[None, :]
+            near = (jnp.abs(d[..., 1]) <= min_gap) & (jnp.abs(d[..., 0]) < cx)
+            near = near & ~jnp.eye(X.shape[0], dtype=bool)
+            return ~near.any(axis=0)
+        # exact: the index order must be the altitude order, with a gap
+        gap = pos[:-1, 1] - pos[1:, 1]
+        return jnp.concatenate([jnp.array([True]), gap > min_gap])
+
+    help_text = (
+        f"no two vehicles within {min_gap:g} m of altitude inside the cut-off box (F̂_D ~ 1/δy)"
+        if approx
+        else f"vehicle i must fly more than {min_gap:g} m below vehicle i-1: the index order is "
+        "the altitude order of the lower-triangular coupling, and F_D ~ 1/δy"
+    )
     acts_on = (2, 4) if torque else (2,)
+    reads = (1,) if approx else (1, 3)  # positions, and thrusts T^j of the exact model
     return Coupling(
         delta,
         structure="strong" if approx else "lower",
         graph=graph,
         row=row,
         acts_on=acts_on,
+        reads={k: reads for k in acts_on},
+        domain=domain,
+        domain_help=help_text,
         sampler=sampler,
         name=f"downwash({mode}{', torque' if torque else ''})",
     )
