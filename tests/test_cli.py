@@ -69,6 +69,16 @@ def test_equal_altitude_scenario_rejected(
     assert "not valid TOML" in capsys.readouterr().err
 
 
+def test_runtime_singularity_exit_three(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "close.toml"
+    f.write_text("vehicles = 2\naltitudes = [1.01, 1.0]\nrho = 1000.0\nduration = 3.0\n")
+    assert main(["simulate", "--scenario", str(f), "--json"]) == 3
+    cap = capsys.readouterr()
+    obj = json.loads(cap.out.strip().splitlines()[-1])
+    assert "error" in obj and "vehicle 1" in obj["error"]
+    assert cap.err.startswith("flatswarm: run failed:") and "Traceback" not in cap.err
+
+
 def test_subprocess_exit_two_no_traceback() -> None:
     for args in (["simulate", "--vehicles", "-3"], ["demo", "--vehicles", "zero"]):
         proc = subprocess.run(

@@ -75,8 +75,16 @@ def test_inverse_check() -> None:
         relative_degree=1, block_dim=1, dynamics=(lambda x, u: 2.0 * u,),
         inverses=(lambda x, w: w,),  # wrong: should be w / 2
     )  # fmt: skip
-    with pytest.raises(fs.SingularityError, match=r"h_1 does not invert f̄_1"):
+    with pytest.raises(fs.StructureError, match=r"h_1 does not invert f̄_1 at order k=1"):
         bad.check_inverses(jnp.zeros((1, 1)), jnp.ones(1))
+    with pytest.raises(fs.StructureError, match=r"Assumption 2 fails: h_1"):
+        fs.Network(bad, n=2)  # checked at construction, at sampled points
+    wrong_shape = fs.PureFeedbackSystem(
+        relative_degree=2, block_dim=2, dynamics=(lambda x1, x2: x2[:1], lambda x1, x2, u: u),
+        inverses=(lambda x1, w: w, lambda x1, x2, w: w),
+    )  # fmt: skip
+    with pytest.raises(fs.ShapeError, match=r"dynamics\[0\] \(f̄_1\) must return shape \(m,\)"):
+        fs.Network(wrong_shape, n=2)
 
 
 def test_broken_structure_named() -> None:
@@ -148,7 +156,7 @@ def test_nan_output_is_raised_not_returned() -> None:
         relative_degree=1, block_dim=1, dynamics=(lambda x, u: u,),
         inverses=(lambda x, w: jnp.sqrt(w - 1.0),),
     )  # fmt: skip
-    net = fs.Network(sub, n=2)
+    net = fs.Network(sub, n=2, validate=False)  # h_1 is no inverse; construction would say so
     with pytest.raises(fs.FlatswarmError, match=r"subsystem i=1"):
         net.flat_to_state(jnp.zeros((2, 1, 1)), jnp.array([[2.0], [0.0]]))
     assert jax.numpy.zeros(1).dtype == jnp.float64

@@ -80,6 +80,8 @@ class Network:
                 stacklevel=2,
             )
         if do:
+            for key in jax.random.split(jax.random.PRNGKey(self.seed), 3):
+                sub.check_inverses(*sub.sample(key))
             probes = self.probe_states(3)
             if cpl is not None:
                 for X in probes:

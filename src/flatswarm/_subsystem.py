@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import NonFiniteError, ShapeError, SingularityError
+from ._errors import NonFiniteError, ShapeError, SingularityError, StructureError
 from ._types import Array
 
 #: Reciprocal condition number below which a Jacobian of Assumption 1 counts as singular.
@@ -31,6 +31,9 @@ class PureFeedbackSystem:
         inverses: (h_1, …, h_r) of Assumption 2. ``h_k(x_1, …, x_k, w) -> (m,)`` returns x_{k+1}
             (u for k = r) such that f̄_k(x_1, …, x_k, x_{k+1}) = w.
         name: label used in messages and plots.
+        sampler: optional ``sampler(key) -> (x (r, m), u (m,))`` drawing points of the region where
+            Assumptions 1–2 hold (e.g. positive thrust). ``Network`` checks the maps' shapes and
+            the inverses there at construction. Default: standard normal.
 
     All maps take and return plain ``jax.numpy`` arrays of shape (m,) and must be compatible with
     ``jax.experimental.jet`` (no ``lax.cond``/``scan`` inside).
@@ -42,6 +45,7 @@ class PureFeedbackSystem:
     inverses: tuple[Callable[..., Array], ...]
     name: str = "subsystem"
     params: Any = field(default=None, compare=False)
+    sampler: Callable[[Array], tuple[Array, Array]] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         r, m = self.relative_degree, self.block_dim
@@ -104,16 +108,43 @@ class PureFeedbackSystem:
                     f"(reciprocal condition {rc[k]:.3g} < {rcond:g})"
                 )
 
+    def sample(self, key: Array) -> tuple[Array, Array]:
+        """A point (x (r, m), u (m,)) from ``sampler``, or standard normal without one."""
+        if self.sampler is not None:
+            return self.sampler(key)
+        k1, k2 = jax.random.split(key)
+        r, m = self.relative_degree, self.block_dim
+        return (
+            jax.random.normal(k1, (r, m), dtype=jnp.float64),
+            jax.random.normal(k2, (m,), dtype=jnp.float64),
+        )
+
     def check_inverses(self, x: Array, u: Array, *, atol: float = 1e-8) -> None:
-        """Check Assumption 2 at one point: h_k(x_1..x_k, f̄_k(x_1..x_{k+1})) = x_{k+1}."""
+        """Check Assumption 2 and the maps' shapes at one point.
+
+        Raises :class:`ShapeError` if some f̄_k or h_k does not return shape (m,), and
+        :class:`StructureError` if h_k(x_1..x_k, f̄_k(x_1..x_{k+1})) ≠ x_{k+1}.
+        """
+        m = self.block_dim
         blocks = [jnp.asarray(x[k]) for k in range(self.relative_degree)] + [jnp.asarray(u)]
         for k, (f, h) in enumerate(zip(self.dynamics, self.inverses, strict=True)):
-            w = f(*blocks[: k + 2])
+            w = jnp.asarray(f(*blocks[: k + 2]))
+            if w.shape != (m,):
+                raise ShapeError(
+                    f"{self.name}: dynamics[{k}] (f̄_{k + 1}) must return shape (m,) = ({m},), "
+                    f"got {w.shape}"
+                )
             back = np.asarray(h(*blocks[: k + 1], w))
+            if back.shape != (m,):
+                raise ShapeError(
+                    f"{self.name}: inverses[{k}] (h_{k + 1}) must return shape (m,) = ({m},), "
+                    f"got {back.shape}"
+                )
             if not np.all(np.isfinite(back)):
                 raise NonFiniteError(f"{self.name}: h_{k + 1} returned non-finite values")
             err = float(np.max(np.abs(back - np.asarray(blocks[k + 1]))))
-            if err > atol:
-                raise SingularityError(
-                    f"{self.name}: h_{k + 1} does not invert f̄_{k + 1} (error {err:.3g} > {atol:g})"
+            if err > atol * max(1.0, float(np.max(np.abs(np.asarray(blocks[k + 1]))))):
+                raise StructureError(
+                    f"{self.name}: Assumption 2 fails: h_{k + 1} does not invert f̄_{k + 1} at "
+                    f"order k={k + 1} (error {err:.3g})"
                 )

@@ -1,6 +1,8 @@
 """The ``flatswarm`` command: a thin stateful shell over the pure library.
 
-Bad input exits with code 2 and one line on stderr naming the field; no traceback.
+Exit codes: 0 success; 1 ``reproduce`` ran but missed an acceptance bound; 2 bad input (one line
+on stderr naming the field, no traceback); 3 a run left the model's valid region (thrust ≤ 0,
+vehicles meeting in altitude, divergence), reported the same way.
 """
 
 from __future__ import annotations
@@ -59,7 +61,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if v is not None and v is not False:
             given[fld] = tuple(v) if opt == "cutoff" else v
     sc = Scenario.from_toml(args.scenario, **given) if args.scenario else Scenario(**given)
-    res = simulate(sc)
+    try:
+        res = simulate(sc)
+    except FlatswarmError as exc:  # valid input, but the run left the model's domain
+        if args.json:
+            print(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
+        sys.stderr.write(f"flatswarm: run failed: {exc}\n")
+        return 3
     summary = res.summary()
     if args.json:
         print(json.dumps(summary))

@@ -35,7 +35,7 @@ def fig_downwash(path: Path, rho: float = 1.0, dys: Sequence[float] = (0.5, 1.0,
         )
     ax.set_xlabel("horizontal separation δx [m]")
     ax.set_ylabel("downwash force F_D [N]")
-    ax.set_title(f"Downwash force on the lower vehicle (T = mg, ρ = {rho:g})")
+    ax.set_title(f"Downwash force on the lower vehicle (T = mg, ρ = {rho:g} kg/m³)")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -68,8 +68,12 @@ def fig_trajectories(path: Path, runs: dict[str, SimulationResult]) -> Path:
     for ax, (name, res) in zip(axes[0], runs.items(), strict=True):
         for i in range(res.positions.shape[1]):
             ax.plot(res.references[:, i, 0], res.references[:, i, 1], ":", color="grey")
-            ax.plot(res.positions[:, i, 0], res.positions[:, i, 1], label=f"vehicle {i}")
-        ax.set_title(f"{name}: e_pos = {res.e_pos:.2g} m")
+            (line,) = ax.plot(res.positions[:, i, 0], res.positions[:, i, 1], label=f"vehicle {i}")
+            # Start (circle) and end (arrow head): the two groups fly in opposite directions.
+            ax.plot(*res.positions[0, i], "o", color=line.get_color(), ms=4)
+            ax.annotate("", xy=res.positions[-1, i], xytext=res.positions[-8, i],
+                        arrowprops={"arrowstyle": "->", "color": line.get_color()})  # fmt: skip
+        ax.set_title(f"{name}: e_pos = {res.e_pos:.2g} m (o start, → end)")
         ax.set_xlabel("x [m]")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("altitude y [m]")
@@ -81,17 +85,22 @@ def fig_trajectories(path: Path, runs: dict[str, SimulationResult]) -> Path:
 
 
 def fig_sweep(path: Path, sweep: list[dict[str, Any]], exact: float, nominal: float) -> Path:
-    """Fig. 5: per-vehicle e_pos median with IQR bars against the cut-off, and comm-set size."""
+    """Fig. 5: per-vehicle e_pos median with IQR bars against the cut-off, and comm-set size.
+
+    ``exact`` and ``nominal`` are the per-vehicle medians of those controllers, like the bars.
+    """
     d = np.array([s["cutoff"] for s in sweep])
     med = np.array([s["e_pos_median"] for s in sweep])
     q1 = np.array([s["e_pos_q1"] for s in sweep])
     q3 = np.array([s["e_pos_q3"] for s in sweep])
     comm = np.array([s["mean_comm_set"] for s in sweep])
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
     ax.errorbar(d, med, yerr=[med - q1, q3 - med], fmt="o-", capsize=3, color=COLORS["approximate"],
                 label="approximate (median, IQR over vehicles)")  # fmt: skip
-    ax.axhline(exact, color=COLORS["exact"], ls="--", label=f"exact ({exact:.2g} m)")
-    ax.axhline(nominal, color=COLORS["nominal"], ls="--", label=f"nominal ({nominal:.2g} m)")
+    ax.axhline(exact, color=COLORS["exact"], ls="--", label=f"exact, median ({exact:.2g} m)")
+    ax.axhline(
+        nominal, color=COLORS["nominal"], ls="--", label=f"nominal, median ({nominal:.2g} m)"
+    )
     ax.set_yscale("log")
     ax.set_xlabel("cut-off δ̄ = [d, d], d [m]")
     ax.set_ylabel("mean position error e_pos [m]")
@@ -100,9 +109,9 @@ def fig_sweep(path: Path, sweep: list[dict[str, Any]], exact: float, nominal: fl
     ax2.set_ylabel("mean communication-set size [vehicles]", color="tab:green")
     lines = ax.get_legend_handles_labels()
     lines2 = ax2.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="lower left")
+    fig.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="lower center", ncol=2)
     ax.set_title(f"Cut-off sweep, N = {sweep[0].get('vehicles', '?')}")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -108,7 +108,10 @@ def reproduce(
         "fig3_error": _figures.fig_errors(out / "fig3_error.png", runs),
         "fig4_trajectories": _figures.fig_trajectories(out / "fig4_trajectories.png", runs),
         "fig5_sweep": _figures.fig_sweep(
-            out / "fig5_sweep.png", sweep, refs["exact"].e_pos, refs["nominal"].e_pos
+            out / "fig5_sweep.png",
+            sweep,
+            float(np.median(refs["exact"].e_pos_per_vehicle)),
+            float(np.median(refs["nominal"].e_pos_per_vehicle)),
         ),
     }
     bar.update()
@@ -128,8 +131,12 @@ def reproduce(
         "paper_table": table,
         "sweep": sweep,
         "sweep_reference": {
-            "exact": {"e_pos": refs["exact"].e_pos, "mean_comm_set": refs["exact"].mean_comm_set},
-            "nominal": {"e_pos": refs["nominal"].e_pos, "mean_comm_set": 0.0},
+            name: {
+                "e_pos": refs[name].e_pos,
+                "e_pos_median": float(np.median(refs[name].e_pos_per_vehicle)),
+                "mean_comm_set": refs[name].mean_comm_set,
+            }
+            for name in ("exact", "nominal")
         },
         "torque_run": {"exact_e_pos": torque_run.e_pos},
         # Size of each vehicle's communication set at every step (rows: steps, columns: vehicles).

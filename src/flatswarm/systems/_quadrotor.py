@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from .._errors import FlatswarmError
@@ -103,6 +104,12 @@ def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSyste
     def h4(x1: Array, x2: Array, x3: Array, x4: Array, w: Array) -> Array:
         return jnp.stack([w[0], inertia * w[1]])
 
+    def sampler(key: Array) -> tuple[Array, Array]:
+        # Near hover, T > 0: where h_2 (which picks the positive-thrust branch) is the inverse.
+        x = 0.3 * jax.random.normal(key, (4, 2), dtype=jnp.float64)
+        x = x.at[2, 0].set(m * g * (1.0 + 0.2 * jnp.tanh(x[2, 0])))
+        return x, 0.3 * jax.random.normal(jax.random.split(key)[0], (2,), dtype=jnp.float64)
+
     return PureFeedbackSystem(
         relative_degree=4,
         block_dim=2,
@@ -110,4 +117,5 @@ def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSyste
         inverses=(h1, h2, h3, h4),
         name="planar_quadrotor",
         params=p,
+        sampler=sampler,
     )

@@ -5,6 +5,7 @@ Regular wherever v ≠ 0: D_{x_2} f̄_1 has determinant v.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .._subsystem import PureFeedbackSystem
@@ -28,8 +29,20 @@ def _h2(p: Array, x2: Array, w: Array) -> Array:
     return w
 
 
+def _sampler(key: Array) -> tuple[Array, Array]:
+    # v > 0 and |θ| < π: where h_1 (speed as a norm, heading by atan2) inverts f̄_1.
+    x = jax.random.normal(key, (2, 2), dtype=jnp.float64)
+    x = x.at[1].set(jnp.array([0.5 + jnp.abs(x[1, 0]), jnp.tanh(x[1, 1]) * 3.0]))
+    return x, jax.random.normal(jax.random.split(key)[0], (2,), dtype=jnp.float64)
+
+
 def unicycle() -> PureFeedbackSystem:
     """The dynamically extended unicycle (flat output: position)."""
     return PureFeedbackSystem(
-        relative_degree=2, block_dim=2, dynamics=(_f1, _f2), inverses=(_h1, _h2), name="unicycle"
+        relative_degree=2,
+        block_dim=2,
+        dynamics=(_f1, _f2),
+        inverses=(_h1, _h2),
+        name="unicycle",
+        sampler=_sampler,
     )
