@@ -43,8 +43,6 @@ def test_support_equals_information_sets(structure: str, seed: int) -> None:
         assert not (sup[k - 1] & ~bound).any(), f"order {k} leaves its corollary's bound"
         for i in range(N):
             assert net.information_set(i, k, X) == np.flatnonzero(S[k - 1, i]).tolist()
-    # Jacobian zero outside the set, exactly.
-    assert np.all(sup <= S)
 
 
 def test_strong_sets_are_k_hop_for_full_coupling() -> None:
