@@ -20,3 +20,5 @@ def test_example_runs(path: Path) -> None:
     assert isinstance(out, dict) and out
     if "roundtrip_error" in out:
         assert out["roundtrip_error"] < 1e-9
+    if "exact" in out:  # the crossing: modelling the coupling must pay off
+        assert out["exact"] < out["approximate"] < out["nominal"]
