@@ -176,31 +176,28 @@ def _compiled(sc: Scenario) -> Callable[[Array], dict[str, Array]]:
         graph = (lambda X: jnp.zeros((n, n), bool)) if model is None else model.graph
         assert graph is not None
 
-        def measure(X: Array, obs: Array) -> Array:
+        def measure(X: Array, acc: Array, obs: Array) -> Array:
             if not sensor:
                 return measure_model(X, None)[0]
-            acc = plant(X, jnp.zeros((n, 2)))[:, 1]  # accelerometer: true acceleration
             return jnp.stack([X[:, 0], X[:, 1], acc, obs[:, 1]], axis=1)
 
         def policy(k: Array, X: Array, obs: Array) -> tuple[Array, Array, dict[str, Array]]:
-            t = k * dt
-            Z = measure(X, obs)
-            Zr, Vr = ref(t)
+            acc = plant(X, jnp.zeros((n, 2)))[:, 1]  # accelerometer: the true acceleration
+            Z = measure(X, acc, obs)
+            Zr, Vr = ref(k * dt)
             V = v_law(K, Z, Zr, Vr)
             U = psi(Z, V)
-            acc = plant(X, jnp.zeros((n, 2)))[:, 1]
             innov = acc - obs[:, 0]
             obs_next = obs + dt * jnp.stack([obs[:, 1] + lo * innov, V + lo2 * innov], axis=1)
             dw = plant_cpl.delta(X)[:, 1, 1] * params.mass
-            assert plant_cpl.domain is not None
-            rec = {"U": U, "graph": graph(X), "downwash": dw, "domain": plant_cpl.domain(X)}
-            return U, obs_next, rec
+            return U, obs_next, {"U": U, "graph": graph(X), "downwash": dw}
 
         obs0 = jnp.stack([plant(X0, jnp.zeros((n, 2)))[:, 1], jnp.zeros((n, 2))], axis=1)
         Xs, rec = rollout(plant, policy, X0, obs0, sc.steps, dt)
         ts = dt * jnp.arange(1, sc.steps + 1)
         refs = jax.vmap(lambda t: ref(t)[0][:, 0])(ts)
-        return {"X": Xs, "refs": refs, **rec}
+        assert plant_cpl.domain is not None
+        return {"X": Xs, "refs": refs, "domain": jax.vmap(plant_cpl.domain)(Xs), **rec}
 
     return jax.jit(run)
 
@@ -211,16 +208,22 @@ def _check_run(
     """Raise at the first step that left the model's valid region: vehicles meeting in altitude
     (downwash singular, order broken), non-finite values, or T ≤ 0.
 
-    ``domain`` (K, N) is the plant coupling's domain flag at the state *before* each step.
+    ``domain`` (K, N) is the plant coupling's domain flag at each recorded state; without it the
+    altitude order is checked directly.
     """
     t = sc.dt * np.arange(1, X.shape[0] + 1)
-    if domain is not None and not domain.all():
-        k, i = np.argwhere(~domain)[0]
+    if domain is None:
+        gap = X[:, :-1, 0, 1] - X[:, 1:, 0, 1]
+        domain = np.concatenate([np.ones((X.shape[0], 1), bool), gap > MIN_ALTITUDE_GAP], axis=1)
+    bad = ~np.isfinite(X).all(axis=(2, 3)) | ~np.isfinite(U).all(axis=2)
+    first_bad = int(np.argmax(bad.any(axis=1))) if bad.any() else X.shape[0]
+    left = ~domain & ~bad  # a non-finite state says nothing about the altitudes
+    if left.any() and np.argwhere(left)[0][0] <= first_bad:
+        k, i = np.argwhere(left)[0]
         raise SingularityError(
-            f"vehicle {i} reached the altitude of vehicle {i - 1} at t={sc.dt * k:.2f} s: "
+            f"vehicle {i} reached the altitude of vehicle {i - 1} at t={t[k]:.2f} s: "
             "downwash F_D is singular at equal altitude and the coupling order breaks"
         )
-    bad = ~np.isfinite(X).all(axis=(2, 3)) | ~np.isfinite(U).all(axis=2)
     if bad.any():
         k, i = np.argwhere(bad)[0]
         raise NonFiniteError(f"simulation diverged: vehicle {i} is non-finite at t={t[k]:.2f} s")
@@ -231,14 +234,6 @@ def _check_run(
             f"thrust of vehicle {i} reached {T[k, i]:.3g} N <= 0 at t={t[k]:.2f} s "
             "(the flat map is singular there)"
         )
-    if sc.vehicles > 1:
-        gap = X[:, :-1, 0, 1] - X[:, 1:, 0, 1]
-        if (gap <= MIN_ALTITUDE_GAP).any():
-            k, i = np.argwhere(gap <= MIN_ALTITUDE_GAP)[0]
-            raise SingularityError(
-                f"vehicle {i + 1} reached the altitude of vehicle {i} at t={t[k]:.2f} s: "
-                "downwash F_D is singular at equal altitude and the coupling order breaks"
-            )
 
 
 def _comm_sizes(sc: Scenario, graphs: np.ndarray) -> np.ndarray:
