@@ -17,25 +17,26 @@ import tempfile
 import time
 
 import jax
-import jax.numpy as jnp
 
-from flatswarm.experiments import Scenario
-from flatswarm.experiments._simulation import _compiled
+import flatswarm as fs
+from flatswarm.experiments import Scenario, controller, initial_state, plant_network, reference
 
 AUTHORS_MS_PER_VEHICLE_STEP = 3.28
 
 
 def per_vehicle_step(sc: Scenario, repeat: int) -> tuple[float, float]:
     """(compile + first run [s], median run time per vehicle-step [s]) of the jitted loop."""
-    run = _compiled(sc.with_(cutoff=(1.0, 1.0)))
-    cut = jnp.asarray(sc.cutoff)
+    plant = plant_network(sc)
+    ctrl, ref, x0 = controller(sc), reference(sc), initial_state(sc)
+    rec = fs.Record(states=False, comm=False)
+    run = jax.jit(lambda x0: fs.rollout(plant, ctrl, x0, ref, steps=sc.steps, dt=sc.dt, record=rec))
     t0 = time.perf_counter()
-    jax.block_until_ready(run(cut))
+    jax.block_until_ready(run(x0))
     first = time.perf_counter() - t0
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        jax.block_until_ready(run(cut))
+        jax.block_until_ready(run(x0))
         times.append(time.perf_counter() - t0)
     return first, statistics.median(times) / (sc.steps * sc.vehicles)
 

@@ -188,7 +188,11 @@ def test_jet_incompatible_operation_named() -> None:
     def delta(X: jnp.ndarray) -> jnp.ndarray:
         return jnp.zeros_like(X).at[1, 1].set(jnp.tanh(X[0, 0, 0]))
 
-    with pytest.raises(fs.StructureError, match=r"cannot propagate .*\.at\[\]\.add"):
+    with pytest.raises(
+        fs.StructureError,
+        match=r"Δ_2 of coupling .*\(order k=2\) cannot be propagated .*primitive 'scatter'.*"
+        r"\.at\[i\]\.add",
+    ):
         fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, structure="strong"))
 
 

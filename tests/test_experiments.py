@@ -9,9 +9,8 @@ import pytest
 import scipy.linalg
 
 import flatswarm as fs
-from flatswarm._controller import brunovsky, flat_lqr_gain, local_input
+from flatswarm.control import brunovsky, flat_lqr_gain
 from flatswarm.experiments import Scenario, reference, simulate
-from flatswarm.experiments._simulation import _check_run
 from flatswarm.systems import downwash_coupling, planar_quadrotor
 
 
@@ -82,6 +81,8 @@ def test_psi_uses_only_the_information_set(mode: str) -> None:
     n = 6
     model = downwash_coupling(mode=mode, cutoff=(0.5, 2.5))  # type: ignore[arg-type]
     net = fs.Network(planar_quadrotor(), n=n, coupling=model)
+    ctrl = fs.FlatnessController(net)
+    agent = ctrl.jitted_agent_input()
     X = _crossing_state(n)
     Z = net.state_to_flat(X)
     V = 0.3 * jax.random.normal(jax.random.PRNGKey(0), (n, 2))
@@ -91,7 +92,7 @@ def test_psi_uses_only_the_information_set(mode: str) -> None:
         S = net.information_set(i, 5, X)
         sizes.append(len(S))
         # Vehicle i alone, from the data of its information set only, gets the same input.
-        u_loc = np.asarray(local_input(planar_quadrotor(), model, i, S, Z, V))
+        u_loc = np.asarray(agent(ctrl.view(i, S, Z, V, capacity=n)))
         np.testing.assert_allclose(u_loc, U[i], rtol=1e-12, atol=1e-12)
         # Perturbing any vehicle outside the set leaves u^i unchanged to the last bit.
         for j in sorted(set(range(n)) - set(S)):
@@ -99,7 +100,7 @@ def test_psi_uses_only_the_information_set(mode: str) -> None:
             Vp = V.at[j].add(1.0)
             Up = np.asarray(net.pure_flat_to_state(Zp, Vp)[1])
             assert np.array_equal(Up[i], U[i]), (i, j)
-            # ...while perturbing a member does change it (unless it is i's own data only).
+        # ...while perturbing a member does change it (unless it is i's own data only).
         for j in S:
             if j != i:
                 Up = np.asarray(net.pure_flat_to_state(Z.at[j, 0, 0].add(0.02), V)[1])
@@ -110,12 +111,9 @@ def test_psi_uses_only_the_information_set(mode: str) -> None:
 
 
 def test_simulation_is_deterministic_and_reports_comm_sets() -> None:
-    from flatswarm.experiments._simulation import _compiled
-
     sc = Scenario(vehicles=4, controller="approximate", duration=1.0)
     a = simulate(sc)
-    _compiled.cache_clear()  # a fresh trace and compile must give the same bits
-    b = simulate(sc)
+    b = simulate(sc)  # a fresh trace and compile must give the same bits
     np.testing.assert_array_equal(a.positions, b.positions)
     assert a.comm.shape == (100, 4)
     # Vehicle 0 is the highest: nobody above it, so it never needs anyone.
@@ -136,26 +134,39 @@ def test_result_saves_and_plots(tmp_path) -> None:
     res = simulate(Scenario(vehicles=2, controller="nominal", duration=0.5))
     data = json.loads(res.save(tmp_path / "run.json").read_text())
     assert data["e_pos"] == res.e_pos
-    assert len(data["series"]["positions"]) == 50
+    assert len(data["series"]["outputs"]) == 50
+    assert np.array_equal(np.asarray(data["series"]["states"]), res.states)  # save keeps states
+    assert data["scenario"]["vehicles"] == 2
     with Image.open(res.plot(tmp_path / "run.png")) as im:
         assert im.format == "PNG" and im.size[0] > 500
 
 
 def test_singular_runs_are_flagged() -> None:
-    sc = Scenario(vehicles=2, duration=0.02)
-    X = np.zeros((2, 2, 4, 2))
-    X[..., 0, 1] = [2.0, 1.0]
-    X[..., 2, 0] = 9.81
-    _check_run(sc, X, np.zeros((2, 2, 2)))  # fine
-    Xt = X.copy()
-    Xt[1, 1, 2, 0] = -0.5
-    with pytest.raises(fs.SingularityError, match=r"thrust of vehicle 1 reached -0.5 N <= 0"):
-        _check_run(sc, Xt, np.zeros((2, 2, 2)))
-    Xa = X.copy()
-    Xa[1, 1, 0, 1] = 2.0
-    with pytest.raises(fs.SingularityError, match=r"vehicle 1 reached the altitude of vehicle 0"):
-        _check_run(sc, Xa, np.zeros((2, 2, 2)))
-    Xn = X.copy()
-    Xn[0, 0, 1, 0] = np.nan
-    with pytest.raises(fs.NonFiniteError, match=r"vehicle 0 is non-finite at t=0.01 s"):
-        _check_run(sc, Xn, np.zeros((2, 2, 2)))
+    """Vehicles pushed to equal altitude, and a thrust driven through zero, raise by name."""
+    from flatswarm._simulator import _check_run
+
+    plant = fs.Network(planar_quadrotor(), n=2, coupling=downwash_coupling(), validate=False)
+    K = 3
+    ok = np.ones((K, 2), bool)
+    ts = 0.01 * np.arange(1, K + 1)
+    _check_run(plant, {"finite": ok, "domain": ok, "region": ok}, ts)  # fine
+    bad = ok.copy()
+    bad[1, 1] = False
+    with pytest.raises(fs.SingularityError, match=r"i=1 left the domain of downwash.*t=0.02 s"):
+        _check_run(plant, {"finite": ok, "domain": bad, "region": ok}, ts)
+    with pytest.raises(fs.SingularityError, match=r"i=1 left its region at t=0.02 s: thrust T > 0"):
+        _check_run(plant, {"finite": ok, "domain": ok, "region": bad}, ts)
+    with pytest.raises(fs.NonFiniteError, match=r"i=1 is non-finite at t=0.02 s"):
+        _check_run(plant, {"finite": bad, "domain": ok, "region": ok}, ts)
+    # The domain is named first when it breaks at the same step as the divergence it causes.
+    dom0 = ok.copy()
+    dom0[1, 0] = False
+    with pytest.raises(fs.SingularityError, match=r"i=0 left the domain"):
+        _check_run(plant, {"finite": bad, "domain": dom0, "region": ok}, ts)
+
+
+def test_thrust_through_zero_is_flagged() -> None:
+    """A real run whose thrust crosses zero raises, naming the vehicle, instead of returning."""
+    sc = Scenario(vehicles=2, altitudes=(1.01, 1.0), rho=1000.0, duration=3.0)
+    with pytest.raises(fs.FlatswarmError, match=r"i=1"):
+        simulate(sc)

@@ -107,7 +107,15 @@ def test_graph_as_edge_list() -> None:
     net = fs.Network(integrator_chain(2, 1), n=3, coupling=edges)
     X = jnp.ones((3, 2, 1))
     assert net.graph(X).astype(int).tolist() == [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
-    assert net.information_set(2, 3, X) == [0, 1, 2]
+    # Inferred structure: Δ acts on order 1 only and reads positions, so Ψ^2 needs vehicle 1's
+    # flat data alone; declaring every order acting (the conservative default) also pulls in 0.
+    assert net.inferred == ("acts_on", "reads")
+    assert net.information_set(2, 3, X) == [1, 2]
+    wide = fs.Coupling(delta, structure="strong", acts_on=(1, 2), reads={1: (1,), 2: (1, 2)},
+                       graph=lambda X: jnp.array([[0, 1], [1, 2]]))  # fmt: skip
+    assert fs.Network(integrator_chain(2, 1), n=3, coupling=wide).information_set(2, 3, X) == [
+        0, 1, 2,
+    ]  # fmt: skip
     missing = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.array([[0, 1]]))
     with pytest.raises(fs.StructureError, match=r"lacks edge \(j=1, i=2\)"):
         fs.Network(integrator_chain(2, 1), n=3, coupling=missing)

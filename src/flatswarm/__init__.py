@@ -2,13 +2,17 @@
 
 Importing the package switches JAX to float64: the flat maps differentiate up to r+1 times, and
 float32 loses most digits there. This is the one global setting the package makes.
+
+Layers, bottom to top: the mathematics (subsystem, coupling, flat map, graph, network), then
+``control`` (controllers and measurements), the simulator, ``systems`` (library plants and
+couplings), ``experiments`` (the paper's scenarios) and the CLI.
 """
 
 import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from . import systems  # noqa: E402
+from . import control, systems  # noqa: E402
 from ._coupling import Coupling, dependency_pattern  # noqa: E402
 from ._errors import (  # noqa: E402
     FlatswarmError,
@@ -19,23 +23,44 @@ from ._errors import (  # noqa: E402
 )
 from ._graph import ancestors, information_sets, k_hop  # noqa: E402
 from ._network import Network  # noqa: E402
+from ._result import SimulationResult  # noqa: E402
+from ._simulator import Record, rollout, simulate  # noqa: E402
 from ._subsystem import PureFeedbackSystem  # noqa: E402
+from .control import (  # noqa: E402
+    AccelerometerObserver,
+    AgentView,
+    FlatnessController,
+    LQRWeights,
+    ModelBased,
+    Observation,
+)
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
+    "AccelerometerObserver",
+    "AgentView",
     "Coupling",
+    "FlatnessController",
     "FlatswarmError",
+    "LQRWeights",
+    "ModelBased",
     "Network",
     "NonFiniteError",
+    "Observation",
     "PureFeedbackSystem",
+    "Record",
     "ShapeError",
+    "SimulationResult",
     "SingularityError",
     "StructureError",
     "__version__",
     "ancestors",
+    "control",
     "dependency_pattern",
     "information_sets",
     "k_hop",
+    "rollout",
+    "simulate",
     "systems",
 ]

@@ -1,14 +1,18 @@
 """Coupling terms Δ(X) on the joint state (paper Def. 1 and Def. 2), their graph and their checks.
 
 Indices: subsystems are 0-based; orders are 1-based as in the paper. ``delta(X)[i, k-1]`` is Δ^i_k.
+
+A coupling is given either densely, ``delta(X) -> (N, r, m)``, or in pairwise form,
+``pair(x_j, x_i) -> (r, m)``, the effect of subsystem j on subsystem i, summed over j ≠ i. The
+pairwise form is what a single vehicle can evaluate on its own neighbours (the per-agent step of
+Algorithm 1), so the library's couplings use it; the dense form is for everything else.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from functools import lru_cache
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -20,13 +24,22 @@ from ._types import Adjacency, Array, JointState
 Structure = Literal["lower", "strong"]
 STRUCTURES: tuple[str, ...] = ("lower", "strong")
 
+#: Relative size of the perturbations at which the Jacobian pattern is also read.
+PROBE_EPS = 1e-3
+
+
+def _take(P: Any, i: Array) -> Any:
+    """Subsystem i's slice of a parameter pytree with a leading N axis (None stays None)."""
+    return None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
+
 
 @dataclass(frozen=True)
 class Coupling:
-    """A coupling Δ(X) whose structure is declared and can be checked.
+    """A coupling Δ(X) whose structure is declared (or inferred) and checked.
 
     Args:
         delta: ``delta(X) -> (N, r, m)`` with X of shape (N, r, m). Row i, order k is Δ^i_k.
+            Give either ``delta`` or ``pair``.
         structure: ``"lower"`` (Def. 1: Δ^i_k may use x_{≤k} of anyone and x^j_{k+1} for j < i) or
             ``"strong"`` (Def. 2: Δ^i_k uses x_{≤k} only). The index order is the acyclic order.
         graph: optional ``graph(X)`` giving G(X) cheaply, either as a boolean (N, N) adjacency with
@@ -34,34 +47,50 @@ class Coupling:
             Self-loops are ignored. Without it the graph is read off the Jacobian of Δ.
         row: optional ``row(X, i) -> (r, m)`` equal to ``delta(X)[i]`` but cheaper; it is what one
             vehicle evaluates, and what the top-down pass of a lower-triangular map calls.
-        acts_on: the 1-based orders k at which Δ_k can be nonzero (default: all). Orders not listed
-            are skipped by the flat map, and the validator checks they are zero.
+        acts_on: the 1-based orders k at which Δ_k can be nonzero. None: inferred by the
+            :class:`Network` from the Jacobian pattern at its probe states, then checked.
         reads: optional ``{k: (s, ...)}``: the substate orders s of *other* subsystems that Δ^i_k
-            reads (default: every order Def. 1/2 allows). It tightens the information sets, e.g.
-            downwash on v̇ reads positions (s = 1) and thrusts (s = 3) only; the validator checks it.
+            reads. It tightens the information sets, e.g. downwash on v̇ reads positions (s = 1)
+            and thrusts (s = 3) only. None: inferred like ``acts_on``. Declared values are checked.
         domain: optional ``domain(X) -> (N,) bool``, False where subsystem i is outside the region
             where Δ is valid (a singularity, or a broken acyclic order). Checked maps raise there.
         domain_help: what ``domain`` requires, for the error message.
         sampler: optional ``sampler(key, n) -> (n, r, m)`` giving states inside the coupling's
             domain, used to probe the structure. Default: standard normal.
         name: label for messages.
+        pair: pairwise form ``pair(x_j, x_i) -> (r, m)``, x of shape (r, m): the effect of j on i.
+            Δ^i = Σ_{j ≠ i} pair(x^j, x^i); ``delta``, ``row`` and ``graph`` are derived from it.
+            ``pair`` must return exact zeros where j does not act on i (use ``jnp.where``).
+        uses_params: call ``delta(X, params=P)``, ``row(X, i, params=P)``, ``graph``, ``domain``
+            and ``pair(x_j, x_i, p_j, p_i)`` with the network's per-subsystem parameters (a pytree
+            with a leading N axis; p_j, p_i are the slices of j and i).
     """
 
-    delta: Callable[[JointState], Array]
+    delta: Callable[..., Array] | None = None
     structure: Structure = "lower"
-    graph: Callable[[JointState], Adjacency] | None = None
-    row: Callable[[JointState, Array], Array] | None = None
+    graph: Callable[..., Adjacency] | None = None
+    row: Callable[..., Array] | None = None
     acts_on: tuple[int, ...] | None = None
     reads: Mapping[int, tuple[int, ...]] | None = None
-    domain: Callable[[JointState], Array] | None = None
+    domain: Callable[..., Array] | None = None
     domain_help: str = ""
     sampler: Callable[[Array, int], JointState] | None = None
     name: str = "coupling"
+    pair: Callable[..., Array] | None = None
+    uses_params: bool = False
+    _jit: dict[str, Callable[..., Any]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
             raise StructureError(f"structure must be one of {STRUCTURES}, got {self.structure!r}")
-        if not callable(self.delta):
+        if (self.delta is None) == (self.pair is None):
+            raise ShapeError(
+                "give exactly one of delta(X) -> (N, r, m) or pair(x_j, x_i) -> (r, m)"
+            )
+        fn = self.delta if self.delta is not None else self.pair
+        if not callable(fn):
             raise ShapeError("delta must be a callable delta(X) -> (N, r, m)")
         if self.acts_on is not None:
             orders = tuple(sorted({int(k) for k in self.acts_on}))
@@ -79,13 +108,100 @@ class Coupling:
                     )
             object.__setattr__(self, "reads", reads)
 
-    # -- evaluation -----------------------------------------------------------------------
-    def delta_row(self, X: JointState, i: Array) -> Array:
-        """Δ^i(X), shape (r, m)."""
-        if self.row is not None:
-            return self.row(X, i)
-        return self.delta(X)[i]
+    @property
+    def is_pairwise(self) -> bool:
+        """True for a coupling given as ``pair(x_j, x_i)``: evaluable on any set of neighbours."""
+        return self.pair is not None
 
+    @property
+    def declared(self) -> bool:
+        """True when both ``acts_on`` and ``reads`` are given (nothing left to infer)."""
+        return self.acts_on is not None and self.reads is not None
+
+    # -- evaluation (pure, jittable, jet-compatible) --------------------------------------
+    def _pair(self, xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+        assert self.pair is not None
+        return self.pair(xj, xi, pj, pi) if self.uses_params else self.pair(xj, xi)
+
+    def masked_delta(self, X: JointState, mask: Array, P: Any = None) -> Array:
+        """Δ of the sub-network of the subsystems with ``mask`` True (pairwise form only).
+
+        Rows of masked-out subsystems are still computed (from the members' data) but never feed
+        a member, so padded slots cannot change what a member gets. -> (N, r, m).
+        """
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+
+        def on_i(xi: Array, pi: Any, i: Array) -> Array:
+            terms = jax.vmap(lambda xj, pj: self._pair(xj, xi, pj, pi))(X, Pn)
+            use = mask & (jnp.arange(N) != i)
+            return jnp.sum(jnp.where(use[:, None, None], terms, 0.0), axis=0)
+
+        return jax.vmap(on_i)(X, Pn, jnp.arange(N))
+
+    def eval(self, X: JointState, P: Any = None) -> Array:
+        """Δ(X), shape (N, r, m)."""
+        if self.pair is not None:
+            return self.masked_delta(X, jnp.ones(X.shape[0], bool), P)
+        assert self.delta is not None
+        return self.delta(X, params=P) if self.uses_params else self.delta(X)
+
+    def masked_row(self, X: JointState, i: Array, mask: Array, P: Any = None) -> Array:
+        """Δ^i of the sub-network with ``mask`` True (pairwise form only), shape (r, m)."""
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        xi, pi = X[i], _take(Pn, i)
+        terms = jax.vmap(lambda xj, pj: self._pair(xj, xi, pj, pi))(X, Pn)
+        use = mask & (jnp.arange(N) != i)
+        return jnp.sum(jnp.where(use[:, None, None], terms, 0.0), axis=0)
+
+    def eval_row(self, X: JointState, i: Array, P: Any = None) -> Array:
+        """Δ^i(X), shape (r, m): ``row`` if given, a sum over j for a pairwise coupling."""
+        if self.row is not None:
+            return self.row(X, i, params=P) if self.uses_params else self.row(X, i)
+        if self.pair is not None:
+            return self.masked_row(X, i, jnp.ones(X.shape[0], bool), P)
+        return self.eval(X, P)[i]
+
+    @property
+    def has_row(self) -> bool:
+        """True if one row can be evaluated without the others (``row`` or pairwise)."""
+        return self.row is not None or self.pair is not None
+
+    def delta_row(self, X: JointState, i: Array, P: Any = None) -> Array:
+        """Δ^i(X), shape (r, m) (alias of :meth:`eval_row`)."""
+        return self.eval_row(X, i, P)
+
+    def adjacency_pure(self, X: JointState, P: Any = None) -> Array:
+        """G(X) as a boolean (N, N) jax array, ``A[j, i]`` = edge (j, i); jittable."""
+        N = X.shape[0]
+        if self.graph is not None:
+            G = jnp.asarray(self.graph(X, params=P) if self.uses_params else self.graph(X))
+            if G.dtype != jnp.bool_:
+                G = jnp.zeros((N, N), bool).at[G[:, 0], G[:, 1]].set(True)
+        elif self.pair is not None:
+            Pn = P if P is not None else jnp.zeros(N)
+
+            def edge(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+                val = self._pair(xj, xi, pj, pi)
+                jac = jax.jacfwd(lambda x: self._pair(x, xi, pj, pi))(xj)
+                return jnp.any(val != 0) | jnp.any(jac != 0)
+
+            G = jax.vmap(jax.vmap(edge, in_axes=(None, 0, None, 0)), in_axes=(0, None, 0, None))(
+                X, X, Pn, Pn
+            )
+        else:
+            jac = jax.jacfwd(lambda Y: self.eval(Y, P))(X)
+            G = jnp.any(jac != 0, axis=(1, 2, 4, 5)).T  # [j, i]
+        return G & ~jnp.eye(N, dtype=bool)
+
+    def in_domain(self, X: JointState, P: Any = None) -> Array:
+        """``domain(X)`` as (N,) bool (all True without a domain); jittable."""
+        if self.domain is None:
+            return jnp.ones(X.shape[0], bool)
+        return jnp.asarray(self.domain(X, params=P) if self.uses_params else self.domain(X))
+
+    # -- declared structure ---------------------------------------------------------------
     def orders(self, r: int) -> tuple[int, ...]:
         """1-based orders at which Δ acts, clipped to 1..r."""
         if self.acts_on is None:
@@ -102,66 +218,126 @@ class Coupling:
         """``{k: reads_of(k)}`` for the acting orders k ≤ r, with order r+1 (u) dropped."""
         return {k: tuple(s for s in self.reads_of(k) if s <= r) for k in self.orders(r)}
 
-    def outside_domain(self, X: JointState) -> int | None:
+    def outside_domain(self, X: JointState, P: Any = None) -> int | None:
         """First subsystem index outside ``domain``, or None."""
         if self.domain is None:
             return None
-        ok = np.asarray(self.domain(jnp.asarray(X)), dtype=bool)
+        ok = np.asarray(self.in_domain(jnp.asarray(X), P), dtype=bool)
         bad = np.flatnonzero(~ok)
         return int(bad[0]) if bad.size else None
 
-    def adjacency(self, X: JointState) -> np.ndarray:
-        """The coupling graph G(X) as a boolean (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
+    def adjacency(self, X: JointState, P: Any = None) -> np.ndarray:
+        """The coupling graph G(X) as a boolean numpy (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
         if self.graph is not None:
-            A = _as_adjacency(self.graph(jnp.asarray(X)), X.shape[0], self.name)
+            G = self.graph(jnp.asarray(X), params=P) if self.uses_params else self.graph(X)
+            A = _as_adjacency(G, X.shape[0], self.name)
+        elif self.pair is not None:
+            A = np.array(self._jitted("adjacency", self.adjacency_pure)(jnp.asarray(X), P))
         else:
-            A = np.array(dependency_pattern(self.delta, X).any(axis=(1, 3)).T)  # [j, i]
+            A = np.array(self.pattern(jnp.asarray(X)[None], P).any(axis=(0, 2, 4)).T)
         np.fill_diagonal(A, False)
         return A
 
-    # -- checks ---------------------------------------------------------------------------
-    def validate(self, X: JointState) -> None:
-        """Probe the Jacobian of Δ at X and raise :class:`StructureError` on any violation.
+    # -- Jacobian pattern, inference and checks -------------------------------------------
+    def _jitted(self, key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        # Kept on the instance (not a module-level cache): jit caches per shape itself.
+        if key not in self._jit:
+            self._jit[key] = jax.jit(fn)
+        return self._jit[key]
 
-        Checks: the declared structure, the declared ``acts_on`` orders, and that a supplied
-        ``graph`` contains every dependency the Jacobian shows.
+    def pattern(
+        self, Xs: Array, P: Any = None, *, probes: int = 2, rows: Array | None = None
+    ) -> np.ndarray:
+        """Dependency pattern at a batch of states, in one compiled call.
+
+        Args:
+            Xs: states (B, N, r, m).
+            P: parameters (leading N axis) or None.
+            probes: small seeded perturbations of each state also read, so that an edge whose
+                first derivative vanishes at the state itself (Δ = (x^j)² at x^j = 0) is seen.
+            rows: optional subsystem indices (R,): only these rows of Δ are differentiated, by
+                reverse mode, so the cost does not grow with N·r·m squared.
+
+        Returns:
+            ``dep[b, i, k, j, s]`` (0-based k, s): Δ^i_{k+1} depends on x^j_{s+1} near Xs[b]; with
+            ``rows`` the i axis runs over those rows.
         """
-        X = jnp.asarray(X, dtype=jnp.float64)
-        N, r, m = X.shape
-        out = jnp.asarray(self.delta(X))
-        if out.shape != (N, r, m):
-            raise ShapeError(
-                f"{self.name}: delta(X) must return shape (N, r, m) = {(N, r, m)}, got {out.shape}"
-            )
-        if not bool(jnp.all(jnp.isfinite(out))):
-            i, k = np.argwhere(~np.isfinite(np.asarray(out)))[0][:2]
-            raise NonFiniteError(
-                f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}"
-            )
-        if self.row is not None:
-            row = self.row
-            rows = jax.vmap(lambda i: row(X, i))(jnp.arange(N))
-            err = float(jnp.max(jnp.abs(rows - out)))
-            if not err <= 1e-9 * max(1.0, float(jnp.max(jnp.abs(out)))):
-                i = int(np.argmax(np.abs(np.asarray(rows - out)).max(axis=(1, 2))))
-                raise StructureError(
-                    f"{self.name}: row(X, i) differs from delta(X)[i] at subsystem i={i} "
-                    f"(max error {err:.3g})"
-                )
-        dep = dependency_pattern(self.delta, X)  # (i, k, j, s), 0-based k and s
+        return np.asarray(self.pattern_points(Xs, P, probes=probes, rows=rows).any(axis=1))
+
+    def pattern_points(
+        self, Xs: Array, P: Any = None, *, probes: int = 2, rows: Array | None = None
+    ) -> np.ndarray:
+        """Like :meth:`pattern`, unreduced: ``dep[b, p, ...]``, p = 0 the state itself."""
+        rows_key = None if rows is None else tuple(int(i) for i in np.asarray(rows))
+        fn = self._jitted(f"pattern:{rows_key}:{probes}", self.pattern_fn(rows, probes))
+        return np.asarray(fn(jnp.asarray(Xs, dtype=jnp.float64), P))
+
+    def pattern_fn(
+        self, rows: np.ndarray | Array | None = None, probes: int = 2
+    ) -> Callable[[Array, Any], Array]:
+        """The pure function behind :meth:`pattern_points`: (Xs (B, N, r, m), P) -> dep."""
+        rows_key = None if rows is None else tuple(int(i) for i in np.asarray(rows))
+
+        def one(X: Array, P: Any) -> Array:
+            if rows_key is None:
+                jac = jax.jacfwd(lambda Y: self.eval(Y, P))(X)  # (N, r, m, N, r, m)
+            else:
+                idx = jnp.asarray(rows_key)
+                fn = lambda Y: jax.vmap(lambda i: self.eval_row(Y, i, P))(idx)  # noqa: E731
+                jac = jax.jacrev(fn)(X)  # (R, r, m, N, r, m)
+            return jnp.any(jac != 0, axis=(2, 5))
+
+        def run(Xs: Array, P: Any) -> Array:
+            noise = jax.random.normal(jax.random.PRNGKey(0), (probes, *Xs.shape[1:]), Xs.dtype)
+            scale = PROBE_EPS * (1.0 + jnp.abs(Xs))
+            pts = jnp.concatenate(
+                [Xs[:, None], Xs[:, None] + scale[:, None] * noise[None]], axis=1
+            )  # (B, 1 + probes, N, r, m)
+            return jax.vmap(jax.vmap(lambda X: one(X, P)))(pts)
+
+        return run
+
+    def infer(self, dep: np.ndarray, values: np.ndarray, r: int) -> Coupling:
+        """A copy with ``acts_on`` and ``reads`` filled in from a dependency pattern.
+
+        Args:
+            dep: ``dep[b, i, k, j, s]`` from :meth:`pattern`.
+            values: |Δ| maxima per order k, shape (r,), at the same states (an order whose Δ is a
+                nonzero constant acts without reading anything).
+            r: relative degree.
+
+        Declared fields are kept (and checked separately); only the missing ones are inferred.
+        """
+        from dataclasses import replace
+
+        d = np.asarray(dep.any(axis=0))  # (I, r, N, r)
+        I, _, N, _ = d.shape
+        others = d.copy()
+        if I == N:
+            for i in range(N):
+                others[i, :, i, :] = False
+        acts = self.acts_on
+        if acts is None:
+            acts = tuple(k + 1 for k in range(r) if d[:, k].any() or values[k] != 0)
+        reads = self.reads
+        if reads is None:
+            reads = {
+                k: tuple(s + 1 for s in range(r) if others[:, k - 1, :, s].any()) for k in acts
+            }
+        return replace(self, acts_on=acts, reads=reads)
+
+    def check_pattern(self, dep: np.ndarray, r: int, rows: np.ndarray | None = None) -> None:
+        """Raise :class:`StructureError` on the first dependency the declaration forbids."""
+        d = np.asarray(dep.any(axis=0))  # (I, r, N, r)
+        row_ids = np.arange(d.shape[0]) if rows is None else np.asarray(rows)
         acting = set(self.orders(r))
-        for i, k, j, s in np.argwhere(dep):
+        for ii, k, j, s in np.argwhere(d):
+            i = int(row_ids[ii])
             bad_order = (k + 1) not in acting
             if self.structure == "strong":
                 allowed = s <= k
             else:
                 allowed = s <= k or (s == k + 1 and j < i)
-            if not bad_order and allowed and j != i and (s + 1) not in self.reads_of(k + 1):
-                raise StructureError(
-                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) depends on "
-                    f"subsystem j={j}, substate order {s + 1}, which reads[{k + 1}] = "
-                    f"{self.reads_of(k + 1)} excludes"
-                )
             if bad_order:
                 raise StructureError(
                     f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) is nonzero-"
@@ -180,17 +356,78 @@ class Coupling:
                     f"i={i}, order k={k + 1}) depends on subsystem j={j}, substate order {s + 1}"
                     f" (x^{j}_{s + 1}); {rule}"
                 )
-        if self.graph is not None:
-            A = _as_adjacency(self.graph(X), N, self.name)
-            # At X itself: a state-dependent graph may differ at the perturbed probes.
-            needed = np.array(dependency_pattern(self.delta, X, probes=0).any(axis=(1, 3)).T)
-            np.fill_diagonal(needed, False)
-            missing = np.argwhere(needed & ~A)
-            if len(missing):
-                j, i = missing[0]
+            if j != i and (s + 1) not in self.reads_of(k + 1):
                 raise StructureError(
-                    f"{self.name}: graph(X) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
+                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) depends on "
+                    f"subsystem j={j}, substate order {s + 1}, which reads[{k + 1}] = "
+                    f"{self.reads_of(k + 1)} excludes"
                 )
+
+    def check_values(self, X: JointState, P: Any = None) -> np.ndarray:
+        """Check Δ's shape, finiteness and ``row`` at X; returns max |Δ_k| per order, (r,)."""
+        X = jnp.asarray(X, dtype=jnp.float64)
+        N, r, m = X.shape
+        out = np.asarray(self._jitted("eval", self.eval)(X, P))  # one compile per shape
+        if out.shape != (N, r, m):
+            raise ShapeError(
+                f"{self.name}: delta(X) must return shape (N, r, m) = {(N, r, m)}, got {out.shape}"
+            )
+        rows = None
+        if self.row is not None:
+            rows = np.asarray(
+                self._jitted("rows", lambda X, P: jax.vmap(lambda i: self.eval_row(X, i, P))(
+                    jnp.arange(X.shape[0])
+                ))(X, P)
+            )  # fmt: skip
+        self.check_delta_values(out, rows)
+        return np.abs(out).max(axis=(0, 2))
+
+    def check_delta_values(self, out: np.ndarray, rows: np.ndarray | None) -> None:
+        """Raise if Δ (N, r, m) is non-finite, or if ``row`` disagrees with it."""
+        if not np.all(np.isfinite(out)):
+            i, k = np.argwhere(~np.isfinite(out))[0][:2]
+            raise NonFiniteError(
+                f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}"
+            )
+        if rows is None:
+            return
+        err = float(np.max(np.abs(rows - out))) if rows.shape == out.shape else np.inf
+        if not err <= 1e-9 * max(1.0, float(np.max(np.abs(out)))):
+            bad = np.abs(rows - out).max(axis=(1, 2)) if rows.shape == out.shape else np.zeros(1)
+            i = int(np.argmax(bad))
+            raise StructureError(
+                f"{self.name}: row(X, i) differs from delta(X)[i] at subsystem i={i} "
+                f"(max error {err:.3g})"
+            )
+
+    def check_graph(self, X: JointState, dep_at_X: np.ndarray, P: Any = None) -> None:
+        """Raise if a supplied ``graph(X)`` lacks an edge that the Jacobian at X shows."""
+        if self.graph is None:
+            return
+        N = X.shape[0]
+        A = self.adjacency(X, P)
+        needed = np.array(dep_at_X.any(axis=(1, 3))).T
+        np.fill_diagonal(needed, False)
+        missing = np.argwhere(needed & ~A)
+        if len(missing):
+            j, i = missing[0]
+            raise StructureError(
+                f"{self.name}: graph(X) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
+            )
+        assert A.shape == (N, N)
+
+    def validate(self, X: JointState, P: Any = None) -> None:
+        """Probe the Jacobian of Δ at X and raise :class:`StructureError` on any violation.
+
+        Checks: the declared structure, ``acts_on`` and ``reads``, that ``row`` equals the rows of
+        ``delta``, and that a supplied ``graph`` contains every dependency the Jacobian shows.
+        """
+        X = jnp.asarray(X, dtype=jnp.float64)
+        r = X.shape[1]
+        self.check_values(X, P)
+        dep = self.pattern_points(X[None], P)
+        self.check_pattern(np.asarray(dep.any(axis=1)), r)
+        self.check_graph(X, dep[0, 0], P)
 
 
 def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
@@ -214,15 +451,6 @@ def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
     return A
 
 
-#: Relative size of the perturbations at which the Jacobian pattern is also read.
-PROBE_EPS = 1e-3
-
-
-@lru_cache(maxsize=64)
-def _jitted_jacobian(delta: Callable[[JointState], Array]) -> Callable[[JointState], Array]:
-    return jax.jit(jax.jacfwd(delta))
-
-
 def dependency_pattern(
     delta: Callable[[JointState], Array], X: JointState, probes: int = 2
 ) -> np.ndarray:
@@ -230,13 +458,7 @@ def dependency_pattern(
 
     The paper's graph counts any derivative order, so a first derivative that vanishes at X alone
     (Δ = (x^j)² at x^j = 0) must not hide the edge: the pattern is the union of the Jacobian's
-    nonzeros at X and at ``probes`` small seeded perturbations of it.
+    nonzeros at X and at ``probes`` small seeded perturbations of it. Compiles on each call; a
+    :class:`Coupling` keeps its own compiled version (:meth:`Coupling.pattern`).
     """
-    X = jnp.asarray(X, dtype=jnp.float64)
-    jac = _jitted_jacobian(delta)  # one compile per coupling and shape
-    dep = np.any(np.asarray(jac(X)) != 0, axis=(2, 5))
-    scale = PROBE_EPS * (1.0 + jnp.abs(X))
-    for key in jax.random.split(jax.random.PRNGKey(0), probes):
-        Xp = X + scale * jax.random.normal(key, X.shape, dtype=X.dtype)
-        dep |= np.any(np.asarray(jac(Xp)) != 0, axis=(2, 5))
-    return dep
+    return Coupling(delta).pattern(jnp.asarray(X)[None], probes=probes)[0]

@@ -3,18 +3,24 @@
 Series convention: an array ``S`` of shape (n+1, ...) holds a signal and its first n time
 derivatives (jet's terms are derivatives, not Taylor coefficients).
 
-The pipeline is composed once, from the coupling's declared structure: order k (1-based) of the
-recursion is one of
+The pipeline is composed once, from the coupling's (declared or inferred) structure: order k
+(1-based) of the recursion is one of
 * ``uncoupled``: Δ_{k-1} ≡ 0, so Φ^i_k = h_{k-1}(Φ^i_{<k}, dΦ^i_{k-1}/dt), vmapped over i;
-* ``parallel``: Δ_{k-1} reads orders < k only (strong coupling, or k = r+1), one jet for all i;
-* ``top-down``: Δ_{k-1} may read Φ^j_k for j < i (Def. 1), a ``lax.scan`` over i whose body calls
+* ``parallel``: Δ_{k-1} reads orders < k only (strong coupling, a lower one whose Δ_{k-1} reads no
+  x^j_k, or k = r+1), one jet for all i;
+* ``top-down``: Δ_{k-1} reads Φ^j_k for j < i (Def. 1), a ``lax.scan`` over i whose body calls
   jet on the row Δ^i (jet cannot differentiate through scan, so the scan is outside).
+
+Every built map takes the per-subsystem parameters ``P`` (a pytree with a leading N axis, or None)
+and an optional boolean ``mask`` (N,): with a mask, the coupling is evaluated on the sub-network of
+the subsystems it marks (pairwise couplings only). That is how one agent evaluates Ψ^i from the
+members of its information set alone, in fixed-capacity padded arrays.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +31,7 @@ from ._subsystem import PureFeedbackSystem
 from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
 StageKind = Literal["uncoupled", "parallel", "top-down"]
+Mask = Array | None
 
 
 def _terms(S: Array) -> list[Array]:
@@ -49,6 +56,21 @@ def _pad_orders(Xp: Array, r: int) -> Array:
     return jnp.concatenate([Xp, jnp.zeros((N, r - k, m), Xp.dtype)], axis=1)
 
 
+def _vmap_sub(fn: Callable[..., Array], P: Any) -> Callable[..., Array]:
+    """vmap ``fn(x_i, w_i, p_i)`` over subsystems; P None is broadcast."""
+    return jax.vmap(fn, in_axes=(0, 0, None if P is None else 0))
+
+
+def coupling_delta(cpl: Coupling, X: JointState, P: Any, mask: Mask) -> Array:
+    """Δ(X) of the whole network, or of the masked sub-network."""
+    return cpl.eval(X, P) if mask is None else cpl.masked_delta(X, mask, P)
+
+
+def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask) -> Array:
+    """Δ^i(X) of the whole network, or of the masked sub-network."""
+    return cpl.eval_row(X, i, P) if mask is None else cpl.masked_row(X, i, mask, P)
+
+
 def stage_kinds(sub: PureFeedbackSystem, coupling: Coupling | None) -> tuple[StageKind, ...]:
     """How each order k = 2..r+1 of the recursion is evaluated (see module docstring)."""
     r = sub.relative_degree
@@ -56,80 +78,84 @@ def stage_kinds(sub: PureFeedbackSystem, coupling: Coupling | None) -> tuple[Sta
     for k in range(2, r + 2):
         if coupling is None or (k - 1) not in coupling.orders(r):
             kinds.append("uncoupled")
-        elif coupling.structure == "strong" or k == r + 1:
+        elif coupling.structure == "strong" or k == r + 1 or k not in coupling.reads_of(k - 1):
             kinds.append("parallel")
         else:
             kinds.append("top-down")
     return tuple(kinds)
 
 
-def build_flat_to_state(
-    sub: PureFeedbackSystem, coupling: Coupling | None
-) -> Callable[[FlatState, VirtualInput], tuple[JointState, JointInput]]:
-    """Compose (Φ, Ψ): (Z (N, r, m), V (N, m)) -> (X (N, r, m), U (N, m)), eq. (pert-flat-map)."""
+FlatToState = Callable[[FlatState, VirtualInput, Any, Mask], tuple[JointState, JointInput]]
+
+
+def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> FlatToState:
+    """Compose (Φ, Ψ): (Z (N, r, m), V (N, m), P, mask) -> (X (N, r, m), U (N, m)).
+
+    Eq. (pert-flat-map) of the paper. ``P`` holds the per-subsystem parameters (or None) and
+    ``mask`` selects a sub-network (or None for the whole network).
+    """
     r = sub.relative_degree
     kinds = stage_kinds(sub, coupling)
-    h_all = sub.inverses
 
-    def make_stage(k: int, kind: StageKind) -> Callable[[Array, Array], Array]:
-        h = h_all[k - 2]  # h_{k-1}
-
-        def own(Xp_i: Array, w: Array) -> Array:
-            return jnp.asarray(h(*[Xp_i[s] for s in range(k - 1)], w))
+    def make_stage(k: int, kind: StageKind) -> Callable[[Array, Array, Any, Mask], Array]:
+        def own(Xp_i: Array, w: Array, p_i: Any) -> Array:
+            return sub.h(k - 1, *[Xp_i[s] for s in range(k - 1)], w, params=p_i)
 
         if kind == "uncoupled":
 
-            def g(Xp: Array, dp: Array) -> Array:
-                return jax.vmap(own)(Xp, dp)
+            def uncoupled(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
+                g = lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P)  # noqa: E731
+                return _jet_series(g, (Xs, dS))
 
-            return lambda Xs, dS: _jet_series(g, (Xs, dS))
+            return uncoupled
 
-        assert coupling is not None
+        cpl = coupling
+        assert cpl is not None
         if kind == "parallel":
 
-            def g(Xp: Array, dp: Array) -> Array:
-                D = coupling.delta(_pad_orders(Xp, r))[:, k - 2]
-                return jax.vmap(own)(Xp, dp - D)
+            def parallel(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
+                def g(Xp: Array, dp: Array) -> Array:
+                    D = coupling_delta(cpl, _pad_orders(Xp, r), P, mask)[:, k - 2]
+                    return _vmap_sub(own, P)(Xp, dp - D, P)
 
-            return lambda Xs, dS: _jet_series(g, (Xs, dS))
+                return _jet_series(g, (Xs, dS))
 
-        row = coupling.row
+            return parallel
 
         def pad_with(Xp: Array, Xk: Array) -> Array:
             return _pad_orders(jnp.concatenate([Xp, Xk[:, None]], axis=1), r)
 
-        def step_row(Xs: Array, dS: Array, carry: Array, onehot: Array, i: Array) -> Array:
-            # Only Δ^i is evaluated: the cost of one row per step.
-            assert row is not None
-
-            def g(Xp: Array, dp_i: Array, Xk: Array) -> Array:
-                D_i = row(pad_with(Xp, Xk), i)[k - 2]
-                return own(jnp.tensordot(onehot, Xp, axes=1), dp_i - D_i)
-
-            dS_i = jnp.tensordot(dS, onehot, ((1,), (0,)))
-            return _jet_series(g, (Xs, dS_i, carry))[:, None]
-
-        def step_all(Xs: Array, dS: Array, carry: Array, onehot: Array, i: Array) -> Array:
-            # Every row is evaluated and row i kept: indexing the full Δ inside jet was ten times
-            # slower than this (measured, JAX 0.10 CPU).
-            def g(Xp: Array, dp: Array, Xk: Array) -> Array:
-                return jax.vmap(own)(Xp, dp - coupling.delta(pad_with(Xp, Xk))[:, k - 2])
-
-            return _jet_series(g, (Xs, dS, carry))
-
-        step = step_row if row is not None else step_all
-
-        def top_down(Xs: Array, dS: Array) -> Array:
+        def top_down(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
             N = Xs.shape[1]
+            use_row = cpl.has_row or mask is not None
+
+            def step(carry: Array, onehot: Array, i: Array) -> Array:
+                p_i = None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
+                if use_row:  # only Δ^i is evaluated: the cost of one row per step
+
+                    def g(Xp: Array, dp_i: Array, Xk: Array) -> Array:
+                        D_i = coupling_row(cpl, pad_with(Xp, Xk), i, P, mask)[k - 2]
+                        return own(jnp.tensordot(onehot, Xp, axes=1), dp_i - D_i, p_i)
+
+                    dS_i = jnp.tensordot(dS, onehot, ((1,), (0,)))
+                    return _jet_series(g, (Xs, dS_i, carry))[:, None]
+
+                # Every row is evaluated and row i kept: indexing the full Δ inside jet was ten
+                # times slower than this (measured, JAX 0.10 CPU).
+                def g_all(Xp: Array, dp: Array, Xk: Array) -> Array:
+                    D = coupling_delta(cpl, pad_with(Xp, Xk), P, mask)[:, k - 2]
+                    return _vmap_sub(own, P)(Xp, dp - D, P)
+
+                return _jet_series(g_all, (Xs, dS, carry))
 
             def body(carry: Array, i: Array) -> tuple[Array, None]:
                 onehot = (jnp.arange(N) == i).astype(Xs.dtype)
-                new = step(Xs, dS, carry, onehot, i)
+                new = step(carry, onehot, i)
                 return carry + onehot[None, :, None] * (new - carry), None
 
             # Start from the uncoupled values, not zeros: rows j ≥ i are never read by row i, but a
             # coupling evaluated on them (1/T, say) must stay finite.
-            init = _jet_series(lambda Xp, dp: jax.vmap(own)(Xp, dp), (Xs, dS))
+            init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
             out, _ = jax.lax.scan(body, init, jnp.arange(N))
             return out
 
@@ -137,14 +163,16 @@ def build_flat_to_state(
 
     stages = [make_stage(k, kind) for k, kind in zip(range(2, r + 2), kinds, strict=True)]
 
-    def flat_to_state(Z: FlatState, V: VirtualInput) -> tuple[JointState, JointInput]:
+    def flat_to_state(
+        Z: FlatState, V: VirtualInput, P: Any = None, mask: Mask = None
+    ) -> tuple[JointState, JointInput]:
         # Φ_1 = y with derivatives 0..r: shape (r+1, N, m).
         phis = [jnp.concatenate([jnp.swapaxes(Z, 0, 1), V[None]], axis=0)]
         for k, stage in zip(range(2, r + 2), stages, strict=True):
             n = r + 1 - k  # derivative terms needed of Φ_k
             Xs = jnp.stack([p[: n + 1] for p in phis], axis=2)  # (n+1, N, k-1, m)
             dS = phis[-1][1 : n + 2]  # d/dt Φ_{k-1}
-            phis.append(stage(Xs, dS))
+            phis.append(stage(Xs, dS, P, mask))
         X = jnp.stack([p[0] for p in phis[:r]], axis=1)
         return X, phis[r][0]
 
@@ -153,22 +181,44 @@ def build_flat_to_state(
 
 def build_vector_field(
     sub: PureFeedbackSystem, coupling: Coupling | None
-) -> Callable[[JointState, JointInput], JointState]:
-    """Joint dynamics f(X, U) = f̄(X, U) + Δ(X), shape (N, r, m)."""
-    fbar = jax.vmap(sub.vector_field)
-    if coupling is None:
-        return fbar
-    delta = coupling.delta
+) -> Callable[[JointState, JointInput, Any, Mask], JointState]:
+    """Joint dynamics f(X, U, P, mask) = f̄(X, U) + Δ(X), shape (N, r, m)."""
 
-    def f(X: JointState, U: JointInput) -> JointState:
-        return fbar(X, U) + delta(X)
+    def fbar(X: JointState, U: JointInput, P: Any) -> JointState:
+        return jax.vmap(sub.vector_field, in_axes=(0, 0, None if P is None else 0))(X, U, P)
+
+    if coupling is None:
+
+        def uncoupled(X: JointState, U: JointInput, P: Any = None, mask: Mask = None) -> JointState:
+            return fbar(X, U, P)
+
+        return uncoupled
+    cpl = coupling
+
+    def f(X: JointState, U: JointInput, P: Any = None, mask: Mask = None) -> JointState:
+        return fbar(X, U, P) + coupling_delta(cpl, X, P, mask)
 
     return f
 
 
-def build_state_to_flat(
-    sub: PureFeedbackSystem, coupling: Coupling | None
-) -> Callable[[JointState, JointInput | None], tuple[FlatState, VirtualInput | None]]:
+StateToFlat = Callable[
+    [JointState, JointInput | None, Any, Mask], tuple[FlatState, VirtualInput | None]
+]
+
+
+def _taylor(G: Callable[[Array], Array], X: Array, n_terms: int) -> list[Array]:
+    """The first n_terms time derivatives of X along Ẋ = G(X), by the Taylor recursion with jet."""
+    terms: list[Array] = []
+    for n in range(1, n_terms + 1):
+        if n == 1:
+            terms.append(G(X))
+        else:
+            _, out = jet(G, (X,), (terms,))
+            terms.append(out[-1])
+    return terms
+
+
+def build_state_to_flat(sub: PureFeedbackSystem, coupling: Coupling | None) -> StateToFlat:
     """Λ: X -> Z = (y, …, y^(r-1)), and V = y^(r) too when U is given.
 
     The time derivatives of y = x_1 along the coupled flow come from the Taylor recursion
@@ -178,26 +228,47 @@ def build_state_to_flat(
     r = sub.relative_degree
     field = build_vector_field(sub, coupling)
 
-    def state_to_flat(X: JointState, U: JointInput | None) -> tuple[FlatState, VirtualInput | None]:
+    def state_to_flat(
+        X: JointState, U: JointInput | None, P: Any = None, mask: Mask = None
+    ) -> tuple[FlatState, VirtualInput | None]:
         with_u = U is not None
         Uc = U if U is not None else jnp.zeros((X.shape[0], X.shape[2]), X.dtype)
 
         def G(Xc: Array) -> Array:
-            d = field(Xc, Uc)
+            d = field(Xc, Uc, P, mask)
             if with_u:
                 return d
             return jnp.concatenate([d[:, : r - 1], jnp.zeros_like(d[:, r - 1 :])], axis=1)
 
-        n_terms = r if with_u else r - 1
-        terms: list[Array] = []
-        for n in range(1, n_terms + 1):
-            if n == 1:
-                terms.append(G(X))
-            else:
-                _, out = jet(G, (X,), (terms,))
-                terms.append(out[-1])
+        terms = _taylor(G, X, r if with_u else r - 1)
         ys = [X[:, 0]] + [t[:, 0] for t in terms]
         Z = jnp.stack(ys[:r], axis=1)
         return Z, (ys[r] if with_u else None)
 
     return state_to_flat
+
+
+def build_flat_outputs(
+    sub: PureFeedbackSystem, coupling: Coupling | None, q: int
+) -> Callable[[JointState, Any], Array]:
+    """(X, P) -> (y, ẏ, …, y^(q-1)) of the true flow, (N, q) + (m,), q ≤ r: what sensors measure.
+
+    Only the q − 1 derivatives asked for are computed, so an accelerometer (q = 3) costs two
+    Taylor terms, not r − 1.
+    """
+    r = sub.relative_degree
+    if not 1 <= q <= r:
+        raise ValueError(f"q must lie in 1..r = {r}, got {q}")
+    field = build_vector_field(sub, coupling)
+
+    def outputs(X: JointState, P: Any = None) -> Array:
+        Uc = jnp.zeros((X.shape[0], X.shape[2]), X.dtype)
+
+        def G(Xc: Array) -> Array:
+            d = field(Xc, Uc, P, None)
+            return jnp.concatenate([d[:, : r - 1], jnp.zeros_like(d[:, r - 1 :])], axis=1)
+
+        terms = _taylor(G, X, q - 1)
+        return jnp.stack([X[:, 0]] + [t[:, 0] for t in terms], axis=1)
+
+    return outputs

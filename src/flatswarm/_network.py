@@ -1,32 +1,42 @@
-"""A network of N identical pure-feedback subsystems joined by a coupling: the user-facing shell.
+"""A network of N pure-feedback subsystems joined by a coupling: the user-facing shell.
 
 The maps are pure functions composed and jitted once at construction; the methods here only check
-input, call them, and turn a non-finite or singular result into an error naming where it occurred.
+input, call them, and turn a non-finite, singular or inconsistent result into an error naming
+where it occurred.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _graph
+from . import _graph, _jetcompat
 from ._coupling import Coupling
-from ._errors import NonFiniteError, ShapeError, SingularityError, StructureError
+from ._errors import FlatswarmError, NonFiniteError, ShapeError, SingularityError, StructureError
 from ._flatmap import build_flat_to_state, build_state_to_flat, build_vector_field, stage_kinds
 from ._subsystem import SINGULAR_RCOND, PureFeedbackSystem
 from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
-#: Largest N·r·m at which the structure is probed automatically at construction.
-AUTO_VALIDATE_SIZE = 4096
+#: Largest N·r·m at which the whole Jacobian of Δ is probed; above it, a sample of rows is.
+FULL_PATTERN_SIZE = 1024
+#: Rows of Δ differentiated when the network is larger than ``FULL_PATTERN_SIZE``.
+SAMPLED_ROWS = 16
+#: Number of sampled states at which the structure and the inverses are probed.
+PROBE_STATES = 3
+#: Relative tolerance of the residual guard (Λ∘Φ = id, Φ∘Λ = id) in the checked maps.
+GUARD_RTOL = 1e-6
 
 
 def _as_float(name: str, a: object, shape: tuple[int, ...]) -> Array:
-    arr = jnp.asarray(a, dtype=jnp.float64)
+    try:
+        arr = jnp.asarray(a, dtype=jnp.float64)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be a float array of shape {shape}: {exc}") from None
     if arr.shape != shape:
         raise ShapeError(f"{name} must have shape {shape}, got {tuple(arr.shape)}")
     bad = ~np.isfinite(np.asarray(arr))
@@ -36,25 +46,84 @@ def _as_float(name: str, a: object, shape: tuple[int, ...]) -> Array:
     return arr
 
 
+def _leaf_name(path: tuple[Any, ...]) -> str:
+    return "params" + "".join(str(p) for p in path)
+
+
+def broadcast_params(sub: PureFeedbackSystem, n: int, params: Any) -> Any:
+    """Per-subsystem parameters with a leading N axis, checked; None if nobody takes any."""
+    if params is None:
+        if sub.params is None:
+            return None
+        return jax.tree_util.tree_map(
+            lambda a: jnp.broadcast_to(jnp.asarray(a, dtype=jnp.float64), (n, *jnp.shape(a))),
+            sub.params,
+        )
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(params)
+    if not leaves:
+        raise ShapeError("params must be a pytree of arrays with a leading N axis, got no leaves")
+    out = []
+    for path, leaf in leaves:
+        name = _leaf_name(path)
+        try:
+            arr = jnp.asarray(leaf, dtype=jnp.float64)
+        except (TypeError, ValueError):
+            raise ShapeError(f"{name} must be numeric, got {type(leaf).__name__}") from None
+        if arr.ndim == 0 or arr.shape[0] != n:
+            raise ShapeError(
+                f"{name} must have a leading axis of length N = {n} (one value per subsystem), "
+                f"got shape {tuple(arr.shape)}"
+            )
+        if not isinstance(arr, jax.core.Tracer):  # a traced sweep parameter is checked by its run
+            bad = ~np.isfinite(np.asarray(arr))
+            if bad.any():
+                i = int(np.argwhere(bad)[0][0])
+                raise NonFiniteError(f"{name} is non-finite at subsystem i={i}")
+        out.append(arr)
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _slice(P: Any, i: int | Array) -> Any:
+    return None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
+
+
 @dataclass(frozen=True)
 class Network:
-    """N copies of a pure-feedback subsystem coupled by Δ (Theorems 1–2).
+    """N pure-feedback subsystems coupled by Δ (Theorems 1–2).
 
     Args:
         subsystem: the :class:`PureFeedbackSystem` every node runs.
         n: number of subsystems N ≥ 1. Index order is the acyclic order of the coupling.
         coupling: a :class:`Coupling`, or None for the uncoupled network.
-        validate: probe the coupling's declared structure at a few sampled states on construction.
-            None (default) probes when N·r·m ≤ 4096, where the Jacobian probe is cheap.
+        params: per-subsystem parameters, a pytree whose leaves have a leading N axis (e.g.
+            ``{"mass": (N,), "inertia": (N,)}``). Subsystem i's slice is passed to its f̄_k and h_k
+            (and to a coupling with ``uses_params``). Default: the subsystem's own ``params``,
+            repeated N times.
+        validate: probe at construction, at a few sampled states: the maps' shapes, Assumption 2
+            (h_k inverts f̄_k), the coupling's structure (its Jacobian pattern: the whole of it when
+            N·r·m ≤ 1024, else a sample of rows), and that jet can trace the maps. ``acts_on`` and
+            ``reads`` that the coupling leaves out are inferred from that pattern. Default True;
+            False skips all of it (undeclared structure then defaults to everything Def. 1/2
+            allows, which is correct but slower).
+        guard: the checked maps also verify their own result by the round trip (Φ∘Λ = id, or
+            Λ∘(Φ, Ψ) = id) and raise, naming subsystem and order, where it fails: an inverse that
+            is right only on part of the state space, or a structure the probes missed.
         seed: seed of the probe states.
+
+    Attributes:
+        coupling: the coupling with its structure resolved (declared fields kept, missing ones
+            inferred); ``inferred`` lists which fields were inferred.
     """
 
     subsystem: PureFeedbackSystem
     n: int
     coupling: Coupling | None = None
-    validate: bool | None = None
+    params: Any = None
+    validate: bool = True
+    guard: bool = True
     seed: int = 0
-    _maps: dict[str, Callable[..., object]] = field(init=False, repr=False, compare=False)
+    inferred: tuple[str, ...] = field(init=False, default=())
+    _maps: dict[str, Callable[..., Any]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
@@ -64,41 +133,177 @@ class Network:
             raise ShapeError("subsystem must be a PureFeedbackSystem")
         if cpl is not None and not isinstance(cpl, Coupling):
             raise ShapeError("coupling must be a Coupling or None")
-        maps: dict[str, Callable[..., object]] = {
-            "flat_to_state": jax.jit(build_flat_to_state(sub, cpl)),
-            "state_to_flat": jax.jit(build_state_to_flat(sub, cpl)),
-            "vector_field": jax.jit(build_vector_field(sub, cpl)),
-            "regularity": jax.jit(jax.vmap(sub.regularity)),
+        if self.params is not None and sub.params is None and not (cpl and cpl.uses_params):
+            raise ShapeError(
+                "params were given, but neither the subsystem (PureFeedbackSystem(params=...)) nor "
+                "the coupling (uses_params=True) takes parameters"
+            )
+        P = broadcast_params(sub, int(self.n), self.params)
+        if cpl is not None and cpl.uses_params and P is None:
+            raise ShapeError(f"{cpl.name} uses params, but the network has none: pass params=")
+        object.__setattr__(self, "params", P)
+        if self.validate:
+            cpl = self._validate(P)
+            object.__setattr__(self, "coupling", cpl)
+        self._build(P)
+
+    # -- construction ---------------------------------------------------------------------
+    def _build(self, P: Any) -> None:
+        sub, cpl = self.subsystem, self.coupling
+        f2s = build_flat_to_state(sub, cpl)
+        s2f = build_state_to_flat(sub, cpl)
+        field_ = build_vector_field(sub, cpl)
+        reg = jax.vmap(sub.regularity, in_axes=(0, 0, None if P is None else 0))
+
+        maps: dict[str, Callable[..., Any]] = {
+            "flat_to_state": jax.jit(lambda Z, V: f2s(Z, V, P, None)),
+            "state_to_flat": jax.jit(lambda X, U: s2f(X, U, P, None)),
+            "vector_field": jax.jit(lambda X, U: field_(X, U, P, None)),
+            "regularity": jax.jit(lambda X, U: reg(X, U, P)),
+            "domain": jax.jit(lambda X: cpl.in_domain(X, P)) if cpl else (lambda X: None),
         }
         object.__setattr__(self, "_maps", maps)
-        size = self.n * sub.relative_degree * sub.block_dim
-        do = self.validate if self.validate is not None else size <= AUTO_VALIDATE_SIZE
-        if self.validate is None and not do and cpl is not None:
-            warnings.warn(
-                f"N·r·m = {size} > {AUTO_VALIDATE_SIZE}: the coupling's structure is not probed; "
-                "pass validate=True to force it",
-                stacklevel=2,
-            )
-        if do:
-            for key in jax.random.split(jax.random.PRNGKey(self.seed), 3):
-                sub.check_inverses(*sub.sample(key))
-            probes = self.probe_states(3)
-            if cpl is not None:
-                for X in probes:
-                    cpl.validate(X)
-            self._probe_jet(probes[0])
 
-    def _probe_jet(self, X: Array) -> None:
-        """Trace the maps once so that an operation jet cannot handle fails here, clearly."""
+    def _validate(self, P: Any) -> Coupling | None:
+        """Every construction-time probe in one compiled call (see the class docstring)."""
+        sub, cpl, n = self.subsystem, self.coupling, int(self.n)
+        r, m = sub.relative_degree, sub.block_dim
+        sub.check_shapes(_slice(P, 0))
+        who = np.unique(np.linspace(0, n - 1, min(n, 4)).round().astype(int))
+        rows: np.ndarray | None = None
+        if cpl is not None:
+            self._check_coupling_shape(cpl, P)
+            if n * r * m > FULL_PATTERN_SIZE:
+                rng = np.random.default_rng(self.seed)
+                rest = rng.choice(
+                    np.arange(1, n - 1), size=min(n - 2, SAMPLED_ROWS - 2), replace=False
+                )
+                rows = np.unique(np.concatenate([[0, n - 1], rest])).astype(int)
+        sampler = None if cpl is None else cpl.sampler
+        shape = self.state_shape
+
+        def bundle(key: Array, P: Any) -> dict[str, Array]:
+            k_inv, k_states = jax.random.split(key)
+            xs, us = jax.vmap(sub.sample)(jax.random.split(k_inv, PROBE_STATES))
+            Pw = _slice(P, jnp.asarray(who))
+            per_point = jax.vmap(sub.inverse_residuals, in_axes=(0, 0, None))
+            if Pw is None:
+                out = {"inv": per_point(xs, us, None)[None]}
+            else:
+                out = {"inv": jax.vmap(per_point, in_axes=(None, None, 0))(xs, us, Pw)}
+            if cpl is None:
+                return out
+            keys = jax.random.split(k_states, PROBE_STATES)
+            if sampler is not None:
+                probes = jax.vmap(lambda k: jnp.asarray(sampler(k, n), jnp.float64))(keys)
+            else:
+                probes = jax.random.normal(k_states, (PROBE_STATES, *shape), dtype=jnp.float64)
+            out["probes"] = probes
+            out["delta"] = jax.vmap(lambda X: cpl.eval(X, P))(probes)
+            if cpl.row is not None:
+                out["rows"] = jax.vmap(
+                    lambda X: jax.vmap(lambda i: cpl.eval_row(X, i, P))(jnp.arange(n))
+                )(probes)
+            out["pattern"] = cpl.pattern_fn(rows)(probes, P)
+            return out
+
+        res = {
+            k: np.asarray(v) for k, v in jax.jit(bundle)(jax.random.PRNGKey(self.seed), P).items()
+        }
+        sub.raise_for_inverse_residuals(res["inv"])
+        if cpl is None:
+            self._probe_jet(cpl, P)
+            return None
+        for b in range(PROBE_STATES):
+            cpl.check_delta_values(res["delta"][b], res["rows"][b] if "rows" in res else None)
+        values = np.abs(res["delta"]).max(axis=(0, 1, 3))
+        pts = res["pattern"]
+        dep = np.asarray(pts.any(axis=1))
+        cpl.check_pattern(dep, r, rows)  # against what was declared, before anything is inferred
+        resolved = cpl.infer(dep, values, r) if not cpl.declared else cpl
+        inferred = tuple(name for name in ("acts_on", "reads") if getattr(cpl, name) is None)
+        object.__setattr__(self, "inferred", inferred)
+        resolved.check_pattern(dep, r, rows)
+        if rows is None:  # a state-dependent graph is checked at the states themselves
+            for b in range(PROBE_STATES):
+                cpl.check_graph(res["probes"][b], pts[b, 0], P)
+        self._probe_jet(resolved, P)
+        return resolved
+
+    def _check_coupling_shape(self, cpl: Coupling, P: Any) -> None:
+        X = jax.ShapeDtypeStruct(self.state_shape, jnp.float64)
         try:
-            Z, _ = self.pure_state_to_flat(X, None)
-            self.pure_flat_to_state(Z, jnp.zeros((self.n, self.m)))
-        except (KeyError, TypeError, NotImplementedError) as exc:
-            raise StructureError(
-                f"the subsystem or coupling uses an operation that Taylor-mode AD "
-                f"(jax.experimental.jet) cannot propagate ({type(exc).__name__}: {exc}); use "
-                "masks, jnp.where or .at[].add instead of .at[].set, and no lax.cond/scan/sort"
+            out = jax.eval_shape(lambda X: cpl.eval(X, P), X)
+        except (TypeError, ValueError, IndexError) as exc:
+            msg = " ".join(str(exc).split())[:200]
+            raise ShapeError(
+                f"{cpl.name}: delta(X) fails on X of shape (N, r, m) = {self.state_shape}: "
+                f"{type(exc).__name__}: {msg}"
             ) from None
+        if getattr(out, "shape", None) != self.state_shape:
+            raise ShapeError(
+                f"{cpl.name}: delta(X) must return shape (N, r, m) = {self.state_shape}, "
+                f"got {getattr(out, 'shape', type(out).__name__)}"
+            )
+
+    def _probe_states(self, key: Array, cpl: Coupling) -> Array:
+        keys = jax.random.split(key, PROBE_STATES)
+        if cpl.sampler is not None:
+            sampler, n = cpl.sampler, int(self.n)
+            return jax.jit(jax.vmap(lambda k: jnp.asarray(sampler(k, n))))(keys)
+        return jax.random.normal(key, (PROBE_STATES, *self.state_shape), dtype=jnp.float64)
+
+    def _probe_jet(self, cpl: Coupling | None, P: Any) -> None:
+        """Trace the maps abstractly; on failure, find and name the function jet cannot handle."""
+        sub = self.subsystem
+        X = jax.ShapeDtypeStruct(self.state_shape, jnp.float64)
+        V = jax.ShapeDtypeStruct((self.n, self.m), jnp.float64)
+        try:
+            jax.eval_shape(lambda X: build_state_to_flat(sub, cpl)(X, None, P, None), X)
+            jax.eval_shape(lambda X, U: build_state_to_flat(sub, cpl)(X, U, P, None), X, V)
+            jax.eval_shape(lambda Z, V: build_flat_to_state(sub, cpl)(Z, V, P, None), X, V)
+        except FlatswarmError:
+            raise
+        except Exception as exc:
+            self._name_jet_culprit(cpl, P)
+            raise StructureError(
+                "the flat map cannot be traced with Taylor-mode AD (jax.experimental.jet), and no "
+                f"single map was found to blame: {type(exc).__name__}: "
+                f"{' '.join(str(exc).split())[:200]}"
+            ) from None
+
+    def _name_jet_culprit(self, cpl: Coupling | None, P: Any) -> None:
+        sub, r, m = self.subsystem, self.r, self.m
+        p0 = _slice(P, 0)
+        x, u = sub.sample(jax.random.PRNGKey(self.seed))
+        blocks = [x[k] for k in range(r)] + [u]
+        for k in range(1, r + 1):
+            _jetcompat.probe(
+                lambda *b, k=k: sub.f(k, *b, params=p0),
+                tuple(blocks[: k + 1]),
+                label=f"f̄_{k} of subsystem '{sub.name}' (order k={k})",
+            )
+            w = sub.f(k, *blocks[: k + 1], params=p0)
+            _jetcompat.probe(
+                lambda *b, k=k: sub.h(k, *b, params=p0),
+                (*blocks[:k], w),
+                label=f"h_{k} of subsystem '{sub.name}' (order k={k})",
+            )
+        if cpl is not None:
+            X0 = self._probe_states(jax.random.PRNGKey(self.seed), cpl)[0]
+            for k in cpl.orders(r):
+                _jetcompat.probe(
+                    lambda X, k=k: cpl.eval(X, P)[:, k - 1],
+                    (X0,),
+                    label=f"Δ_{k} of coupling '{cpl.name}' (order k={k})",
+                )
+                if cpl.has_row:
+                    _jetcompat.probe(
+                        lambda X, k=k: cpl.eval_row(X, jnp.asarray(0), P)[k - 1],
+                        (X0,),
+                        label=f"row Δ^i_{k} of coupling '{cpl.name}' (order k={k})",
+                    )
+        del m
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -129,25 +334,45 @@ class Network:
             return jnp.stack([self.coupling.sampler(k, self.n) for k in keys])
         return jax.random.normal(key, (count, *self.state_shape), dtype=jnp.float64)
 
+    def with_params(self, params: Any) -> Network:
+        """The same network with other per-subsystem parameters (validated again)."""
+        return Network(
+            self.subsystem, self.n, self.coupling, params=params, validate=self.validate,
+            guard=self.guard, seed=self.seed,
+        )  # fmt: skip
+
     # -- pure maps (jitted, no checks): for use inside user jit/scan ----------------------
     @property
     def pure_flat_to_state(
         self,
     ) -> Callable[[FlatState, VirtualInput], tuple[JointState, JointInput]]:
         """Jitted (Z, V) -> (X, U) without input checks; safe to call inside jit."""
-        return self._maps["flat_to_state"]  # type: ignore[return-value]
+        return self._maps["flat_to_state"]
 
     @property
     def pure_state_to_flat(
         self,
     ) -> Callable[[JointState, JointInput | None], tuple[FlatState, VirtualInput | None]]:
         """Jitted (X, U | None) -> (Z, V | None) without input checks."""
-        return self._maps["state_to_flat"]  # type: ignore[return-value]
+        return self._maps["state_to_flat"]
 
     @property
     def pure_vector_field(self) -> Callable[[JointState, JointInput], JointState]:
         """Jitted joint dynamics f(X, U) = f̄(X, U) + Δ(X)."""
-        return self._maps["vector_field"]  # type: ignore[return-value]
+        return self._maps["vector_field"]
+
+    def maps(self) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
+        """The unjitted pure builders ``(flat_to_state, state_to_flat, vector_field)``.
+
+        Each takes ``(…, P, mask)`` (see ``_flatmap``); controllers compose them into their own
+        compiled loops.
+        """
+        sub, cpl = self.subsystem, self.coupling
+        return (
+            build_flat_to_state(sub, cpl),
+            build_state_to_flat(sub, cpl),
+            build_vector_field(sub, cpl),
+        )
 
     # -- checked maps ---------------------------------------------------------------------
     def vector_field(self, X: JointState, U: JointInput) -> JointState:
@@ -163,8 +388,14 @@ class Network:
         """Λ: state X (N, r, m) -> flat state Z (N, r, m); Z[i, q] is the q-th derivative of y^i."""
         X = _as_float("X", X, self.state_shape)
         self._check_domain(X)
-        Z, _ = self.pure_state_to_flat(X, None)
+        zero = jnp.zeros((self.n, self.m))
+        # Λ with U = 0: y^(≤ r-1) never reads u, and the guard's maps are then the two compiled
+        # for flat_to_state, not two more.
+        Z, _ = self.pure_state_to_flat(X, zero)
         self._check_finite("flat state Z", Z)
+        if self.guard:
+            X2, _ = self.pure_flat_to_state(Z, zero)
+            self._guard_states(np.asarray(X2), np.asarray(X), "Φ(Λ(X))", "X")
         return Z
 
     def state_input_to_flat(self, X: JointState, U: JointInput) -> tuple[FlatState, VirtualInput]:
@@ -175,15 +406,22 @@ class Network:
         Z, V = self.pure_state_to_flat(X, U)
         assert V is not None
         self._check_finite("flat state Z", Z)
-        self._check_finite("virtual input V", V[:, None])
+        self._check_finite("virtual input V", V[:, None], order_offset=self.r)
+        if self.guard:
+            X2, U2 = self.pure_flat_to_state(Z, V)
+            back = np.concatenate([np.asarray(X2), np.asarray(U2)[:, None]], axis=1)
+            want = np.concatenate([np.asarray(X), np.asarray(U)[:, None]], axis=1)
+            self._guard_states(back, want, "(Φ, Ψ)(Λ(X, U))", "(X, U)")
         return Z, V
 
     def flat_to_state(self, Z: FlatState, V: VirtualInput) -> tuple[JointState, JointInput]:
         """(Φ, Ψ): flat state Z (N, r, m) and V = y^(r) (N, m) -> state X (N, r, m), input U (N, m).
 
         Raises:
-            SingularityError: the recovered point violates Assumption 1 (named by i and order k).
+            SingularityError: the recovered point violates Assumption 1 (named by i and order k),
+                or lies outside the coupling's domain.
             NonFiniteError: the map produced NaN/inf (named by i and order k).
+            StructureError: the residual guard failed (named by i and order k).
         """
         Z = _as_float("Z", Z, self.state_shape)
         V = _as_float("V", V, (self.n, self.m))
@@ -193,7 +431,55 @@ class Network:
         self._check_finite("state X", X)
         self._check_finite("input U", U[:, None], order_offset=self.r)
         self._check_domain(X)
+        if self.guard:
+            Z2, V2 = self.pure_state_to_flat(X, U)
+            back = np.concatenate([np.asarray(Z2), np.asarray(V2)[:, None]], axis=1)
+            want = np.concatenate([np.asarray(Z), np.asarray(V)[:, None]], axis=1)
+            self._guard_flat(back, want)
         return X, U
+
+    def _guard_states(self, back: np.ndarray, want: np.ndarray, what: str, of: str) -> None:
+        """x_{k+1} coming back wrong blames h_k (order k), or Δ_k's structure."""
+        err = np.abs(back - want) / np.maximum(1.0, np.abs(want).max(axis=(1, 2), keepdims=True))
+        bad = ~(err <= GUARD_RTOL)
+        if bad.any():
+            i, s = (int(v) for v in np.argwhere(bad.any(axis=2))[0])
+            k = max(s, 1)
+            self._raise_guard(
+                i, k, f"{what} differs from {of} in x_{s + 1} by {err[i, s].max():.3g}"
+            )
+
+    def _guard_flat(self, back: np.ndarray, want: np.ndarray) -> None:
+        """y^(q) coming back wrong blames h_q (order k = q), or Δ_q's structure."""
+        err = np.abs(back - want) / np.maximum(1.0, np.abs(want).max(axis=(1, 2), keepdims=True))
+        bad = ~(err <= GUARD_RTOL)
+        if bad.any():
+            i, q = (int(v) for v in np.argwhere(bad.any(axis=2))[0])
+            name = "V = y^(r)" if q == self.r else f"y^({q})"
+            self._raise_guard(
+                i, max(q, 1), f"Λ(Φ(Z, V)) differs from (Z, V) in {name} by {err[i, q].max():.3g}"
+            )
+
+    def _raise_guard(self, i: int, k: int, detail: str) -> None:
+        cpl = self.coupling
+        structure = (
+            f"; or {cpl.name} depends on more than its structure says (structure="
+            f"'{cpl.structure}', acts_on={cpl.acts_on}, reads={dict(cpl.reads or {})}"
+            f"{', inferred from probes' if self.inferred else ''})"
+            if cpl is not None
+            else ""
+        )
+        hint = (
+            "give the subsystem a sampler= for that region"
+            if self.subsystem.sampler is None
+            else ""
+        )
+        raise StructureError(
+            f"residual check failed at subsystem i={i}, order k={k}: {detail}; h_{k} of "
+            f"'{self.subsystem.name}' is not the inverse of f̄_{k} at this point (it may be one "
+            f"only on part of the state space{': ' + hint if hint else ''}){structure}. "
+            "Network(guard=False) skips this check"
+        )
 
     def check_regularity(
         self, X: JointState, U: JointInput, *, rcond: float = SINGULAR_RCOND
@@ -204,7 +490,7 @@ class Network:
         self._check_regular(X, U, rcond=rcond)
 
     def _check_regular(self, X: Array, U: Array, *, rcond: float = SINGULAR_RCOND) -> None:
-        rc = np.asarray(self._maps["regularity"](X, U))  # type: ignore[operator]
+        rc = np.asarray(self._maps["regularity"](X, U))
         bad = np.isfinite(rc) & (rc < rcond)  # non-finite entries: reported by _check_finite
         if bad.any():
             i, k = (int(v) for v in np.argwhere(bad)[0])
@@ -215,12 +501,13 @@ class Network:
             )
 
     def _check_domain(self, X: Array) -> None:
-        if self.coupling is None:
+        if self.coupling is None or self.coupling.domain is None:
             return
-        i = self.coupling.outside_domain(X)
-        if i is not None:
+        ok = np.asarray(self._maps["domain"](X), dtype=bool)
+        bad = np.flatnonzero(~ok)
+        if bad.size:
             raise SingularityError(
-                f"subsystem i={i} is outside the domain of {self.coupling.name}: "
+                f"subsystem i={int(bad[0])} is outside the domain of {self.coupling.name}: "
                 f"{self.coupling.domain_help or 'domain(X) is False there'}"
             )
 
@@ -239,7 +526,7 @@ class Network:
         X = _as_float("X", X, self.state_shape)
         if self.coupling is None:
             return np.zeros((self.n, self.n), dtype=bool)
-        return self.coupling.adjacency(X)
+        return self.coupling.adjacency(X, self.params)
 
     def ancestors(self, X: JointState) -> list[list[int]]:
         """Anc(i) for every i (itself included), as sorted index lists (Corollary 1's bound)."""

@@ -31,12 +31,22 @@ class PureFeedbackSystem:
         inverses: (h_1, …, h_r) of Assumption 2. ``h_k(x_1, …, x_k, w) -> (m,)`` returns x_{k+1}
             (u for k = r) such that f̄_k(x_1, …, x_k, x_{k+1}) = w.
         name: label used in messages and plots.
+        params: optional default parameters of one subsystem, a pytree (e.g. ``{"mass": 1.0}``).
+            When given, every f̄_k and h_k is called with the keyword ``params=`` holding subsystem
+            i's own slice, so a :class:`Network` can give each subsystem its own values
+            (``Network(..., params=...)``, leaves with a leading N axis). Without it the maps keep
+            the plain signatures above.
         sampler: optional ``sampler(key) -> (x (r, m), u (m,))`` drawing points of the region where
             Assumptions 1–2 hold (e.g. positive thrust). ``Network`` checks the maps' shapes and
             the inverses there at construction. Default: standard normal.
+        region: optional ``region(x, u) -> bool`` (with ``params=`` if the subsystem has them):
+            False where the subsystem leaves the region its maps are meant for even though
+            Assumption 1 may still hold there (e.g. thrust T ≤ 0, where h_2 picks the other
+            branch). The simulator checks it on every recorded state.
+        region_help: what ``region`` requires, for the error message.
 
     All maps take and return plain ``jax.numpy`` arrays of shape (m,) and must be compatible with
-    ``jax.experimental.jet`` (no ``lax.cond``/``scan`` inside).
+    ``jax.experimental.jet`` (see ``docs/your_own_system.md`` for what it cannot propagate).
     """
 
     relative_degree: int
@@ -46,6 +56,8 @@ class PureFeedbackSystem:
     name: str = "subsystem"
     params: Any = field(default=None, compare=False)
     sampler: Callable[[Array], tuple[Array, Array]] | None = field(default=None, compare=False)
+    region: Callable[..., Array] | None = field(default=None, compare=False)
+    region_help: str = ""
 
     def __post_init__(self) -> None:
         r, m = self.relative_degree, self.block_dim
@@ -64,27 +76,56 @@ class PureFeedbackSystem:
         object.__setattr__(self, "inverses", tuple(self.inverses))
 
     # -- pure maps on one subsystem ---------------------------------------------------------
-    def vector_field(self, x: Array, u: Array) -> Array:
-        """Uncoupled f̄(x, u) for one subsystem. x: (r, m), u: (m,) -> (r, m)."""
-        blocks = [x[k] for k in range(self.relative_degree)] + [u]
-        return jnp.stack([jnp.asarray(f(*blocks[: k + 2])) for k, f in enumerate(self.dynamics)])
+    @property
+    def takes_params(self) -> bool:
+        """Whether the maps are called with ``params=``."""
+        return self.params is not None
 
-    def regularity(self, x: Array, u: Array) -> Array:
+    def f(self, k: int, *blocks: Array, params: Any = None) -> Array:
+        """f̄_k(x_1, …, x_{k+1}) of this subsystem (k 1-based), with its parameters if it has any."""
+        fn = self.dynamics[k - 1]
+        return jnp.asarray(fn(*blocks, params=params) if self.takes_params else fn(*blocks))
+
+    def h(self, k: int, *blocks: Array, params: Any = None) -> Array:
+        """h_k(x_1, …, x_k, w) of this subsystem (k 1-based): x_{k+1}, or u for k = r."""
+        fn = self.inverses[k - 1]
+        return jnp.asarray(fn(*blocks, params=params) if self.takes_params else fn(*blocks))
+
+    def in_region(self, x: Array, u: Array, params: Any = None) -> Array:
+        """``region(x, u)`` as a bool scalar (True without a region); jittable."""
+        if self.region is None:
+            return jnp.asarray(True)
+        p = self.params if params is None else params
+        ok = self.region(x, u, params=p) if self.takes_params else self.region(x, u)
+        return jnp.asarray(ok, bool)
+
+    def vector_field(self, x: Array, u: Array, params: Any = None) -> Array:
+        """Uncoupled f̄(x, u) for one subsystem. x: (r, m), u: (m,) -> (r, m)."""
+        p = self.params if params is None else params
+        blocks = [x[k] for k in range(self.relative_degree)] + [u]
+        return jnp.stack(
+            [self.f(k, *blocks[: k + 1], params=p) for k in range(1, self.relative_degree + 1)]
+        )
+
+    def regularity(self, x: Array, u: Array, params: Any = None) -> Array:
         """Reciprocal condition numbers of D_{x_{k+1}} f̄_k, k = 1..r (Assumption 1). -> (r,)."""
+        p = self.params if params is None else params
         blocks = [x[k] for k in range(self.relative_degree)] + [u]
         out = []
-        for k, f in enumerate(self.dynamics):
-            args = blocks[: k + 2]
+        for k in range(1, self.relative_degree + 1):
+            args = blocks[: k + 1]
 
-            def fk(z: Array, args: list[Array] = args, f: Callable[..., Array] = f) -> Array:
-                return jnp.asarray(f(*args[:-1], z))
+            def fk(z: Array, args: list[Array] = args, k: int = k) -> Array:
+                return self.f(k, *args[:-1], z, params=p)
 
             jac = jax.jacfwd(fk)(args[-1])
             s = jnp.linalg.svd(jnp.atleast_2d(jac), compute_uv=False)
             out.append(jnp.where(s[0] > 0, s[-1] / jnp.where(s[0] > 0, s[0], 1.0), 0.0))
         return jnp.stack(out)
 
-    def check_regularity(self, x: Array, u: Array, *, rcond: float = SINGULAR_RCOND) -> None:
+    def check_regularity(
+        self, x: Array, u: Array, *, rcond: float = SINGULAR_RCOND, params: Any = None
+    ) -> None:
         """Raise :class:`SingularityError` naming the order k whose Jacobian is singular.
 
         Args:
@@ -99,7 +140,7 @@ class PureFeedbackSystem:
             raise ShapeError(f"x must have shape (r, m) = ({r}, {m}), got {x.shape}")
         if u.shape != (m,):
             raise ShapeError(f"u must have shape (m,) = ({m},), got {u.shape}")
-        rc = np.asarray(self.regularity(x, u))
+        rc = np.asarray(self.regularity(x, u, params))
         for k in range(r):
             if not np.isfinite(rc[k]) or rc[k] < rcond:
                 what = "D_u f̄_r" if k == r - 1 else f"D_x{k + 2} f̄_{k + 1}"
@@ -119,32 +160,75 @@ class PureFeedbackSystem:
             jax.random.normal(k2, (m,), dtype=jnp.float64),
         )
 
-    def check_inverses(self, x: Array, u: Array, *, atol: float = 1e-8) -> None:
+    def check_shapes(self, params: Any = None) -> None:
+        """Trace every f̄_k and h_k abstractly (no compile) and check they return shape (m,)."""
+        r, m = self.relative_degree, self.block_dim
+        p = self.params if params is None else params
+        blk = jax.ShapeDtypeStruct((m,), jnp.float64)
+        for k in range(1, r + 1):
+            for label, fn, n_args in (("dynamics", self.f, k + 1), ("inverses", self.h, k + 1)):
+                sym = "f̄" if label == "dynamics" else "h"
+                try:
+                    out = jax.eval_shape(
+                        lambda *b, fn=fn, k=k: fn(k, *b, params=p), *[blk] * n_args
+                    )
+                except (TypeError, ValueError, IndexError) as exc:
+                    msg = " ".join(str(exc).split())[:200]
+                    raise ShapeError(
+                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) fails on {n_args} arguments "
+                        f"of shape (m,) = ({m},): {type(exc).__name__}: {msg}"
+                    ) from None
+                if getattr(out, "shape", None) != (m,):
+                    raise ShapeError(
+                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) must return shape (m,) = "
+                        f"({m},), got {getattr(out, 'shape', type(out).__name__)}"
+                    )
+
+    def inverse_residuals(self, x: Array, u: Array, params: Any = None) -> Array:
+        """Relative error of h_k(x_1..x_k, f̄_k(x_1..x_{k+1})) against x_{k+1}, k = 1..r. -> (r,).
+
+        Pure and jittable, so ``Network`` checks many sample points in one compiled call.
+        """
+        p = self.params if params is None else params
+        blocks = [x[k] for k in range(self.relative_degree)] + [u]
+        out = []
+        for k in range(1, self.relative_degree + 1):
+            w = self.f(k, *blocks[: k + 1], params=p)
+            back = self.h(k, *blocks[:k], w, params=p)
+            target = blocks[k]
+            err = jnp.max(jnp.abs(back - target)) / jnp.maximum(1.0, jnp.max(jnp.abs(target)))
+            out.append(jnp.where(jnp.all(jnp.isfinite(back)), err, jnp.inf))
+        return jnp.stack(out)
+
+    def raise_for_inverse_residuals(self, res: np.ndarray, *, atol: float = 1e-8) -> None:
+        """Raise for the first order whose residual (from :meth:`inverse_residuals`) is too big."""
+        res = np.asarray(res).reshape(-1, self.relative_degree)
+        for k in range(self.relative_degree):
+            col = res[:, k]
+            if np.all(col <= atol):
+                continue
+            worst = float(np.max(col))
+            if not np.isfinite(worst):
+                raise NonFiniteError(f"{self.name}: h_{k + 1} returned non-finite values")
+            hint = (
+                " at points drawn by the default standard-normal sampler; if h_"
+                f"{k + 1} is the inverse only on part of the state space (a positive thrust, a "
+                "heading in (-π, π)), give PureFeedbackSystem a sampler= that draws from that "
+                "region"
+                if self.sampler is None
+                else " at points drawn by its sampler"
+            )
+            raise StructureError(
+                f"{self.name}: Assumption 2 fails: h_{k + 1} does not invert f̄_{k + 1} at "
+                f"order k={k + 1} (error {worst:.3g}){hint}"
+            )
+
+    def check_inverses(self, x: Array, u: Array, *, atol: float = 1e-8, params: Any = None) -> None:
         """Check Assumption 2 and the maps' shapes at one point.
 
         Raises :class:`ShapeError` if some f̄_k or h_k does not return shape (m,), and
         :class:`StructureError` if h_k(x_1..x_k, f̄_k(x_1..x_{k+1})) ≠ x_{k+1}.
         """
-        m = self.block_dim
-        blocks = [jnp.asarray(x[k]) for k in range(self.relative_degree)] + [jnp.asarray(u)]
-        for k, (f, h) in enumerate(zip(self.dynamics, self.inverses, strict=True)):
-            w = jnp.asarray(f(*blocks[: k + 2]))
-            if w.shape != (m,):
-                raise ShapeError(
-                    f"{self.name}: dynamics[{k}] (f̄_{k + 1}) must return shape (m,) = ({m},), "
-                    f"got {w.shape}"
-                )
-            back = np.asarray(h(*blocks[: k + 1], w))
-            if back.shape != (m,):
-                raise ShapeError(
-                    f"{self.name}: inverses[{k}] (h_{k + 1}) must return shape (m,) = ({m},), "
-                    f"got {back.shape}"
-                )
-            if not np.all(np.isfinite(back)):
-                raise NonFiniteError(f"{self.name}: h_{k + 1} returned non-finite values")
-            err = float(np.max(np.abs(back - np.asarray(blocks[k + 1]))))
-            if err > atol * max(1.0, float(np.max(np.abs(np.asarray(blocks[k + 1]))))):
-                raise StructureError(
-                    f"{self.name}: Assumption 2 fails: h_{k + 1} does not invert f̄_{k + 1} at "
-                    f"order k={k + 1} (error {err:.3g})"
-                )
+        self.check_shapes(params)
+        res = self.inverse_residuals(jnp.asarray(x), jnp.asarray(u), params)
+        self.raise_for_inverse_residuals(np.asarray(res), atol=atol)

@@ -1,42 +1,230 @@
 """The ``flatswarm`` command: a thin stateful shell over the pure library.
 
-Exit codes: 0 success; 1 ``reproduce`` ran but missed an acceptance bound; 2 bad input (one line
-on stderr naming the field, no traceback); 3 a run left the model's valid region (thrust ≤ 0,
-vehicles meeting in altitude, divergence), reported the same way.
+Exit codes:
+
+* 0 success;
+* 1 ``reproduce`` ran but missed an acceptance bound (nothing else exits 1);
+* 2 bad input: one line on stderr, ``flatswarm: error: ...``, naming the field or option, no
+  traceback. This includes an unusable ``--out`` folder or scenario file, an output that
+  cannot be written (a full or closed standard output: ``cannot write to standard output``)
+  and other failures of the environment (``OS error: <reason>: <file>``, e.g. a full disk);
+* 3 a run left the model's valid region (thrust ≤ 0, vehicles meeting in altitude, divergence),
+  one line ``flatswarm: run failed: ...``;
+* 4 an internal error, i.e. a bug: one line ``flatswarm: internal error: <type>: <message>``;
+* 130 interrupted (Ctrl-C).
+
+Every line written to stderr is escaped onto one line and capped at ``MESSAGE_LIMIT`` characters;
+output is written with ``errors="backslashreplace"``, so any locale can show it.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
+import os
+import stat
 import sys
+import tempfile
+import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from ._errors import FlatswarmError
+
+#: Longest line the command writes to stderr [characters].
+MESSAGE_LIMIT = 500
+#: Longest quoted command-line value in a message [characters].
+QUOTE_LIMIT = 80
+#: Most vehicles ``flatswarm demo`` takes (it prints one line per vehicle).
+DEMO_MAX_VEHICLES = 100
+#: The files ``reproduce`` writes into ``--out``, checked before it runs. Kept in step with
+#: ``experiments/_reproduce.py`` (tests/test_cli.py compares the two).
+REPRODUCE_OUTPUTS = (
+    "results.json",
+    "fig2_downwash.png",
+    "fig3_error.png",
+    "fig4_trajectories.png",
+    "fig5_sweep.png",
+    "crossing.gif",
+    "crossing_torque.gif",
+)
+
+
+class _StdoutError(Exception):
+    """Writing to standard output failed (full disk, closed pipe)."""
+
+    def __init__(self, exc: BaseException) -> None:
+        super().__init__(_reason(exc))
+
+
+def _escape(text: str) -> str:
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _one_line(text: str, limit: int = MESSAGE_LIMIT) -> str:
+    """``text`` with line breaks and control characters escaped, capped at ``limit``."""
+    text = _escape(text[: 2 * limit])
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _q(text: str) -> str:
+    """A command-line value quoted for a message: repr-escaped, capped at ``QUOTE_LIMIT`` by
+    cutting out its middle (a path keeps its start and its file name)."""
+    if len(text) > 2 * QUOTE_LIMIT:
+        text = text[:QUOTE_LIMIT] + text[-QUOTE_LIMIT:]
+        cut = True
+    else:
+        cut = False
+    s = _escape(repr(text))
+    if not cut and len(s) <= QUOTE_LIMIT:
+        return s
+    half = (QUOTE_LIMIT - 3) // 2
+    return s[:half] + "..." + s[-half:]
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    try:
+        return str(exc) or type(exc).__name__
+    except Exception:
+        return type(exc).__name__
+
+
+def _silence(stream: TextIO) -> None:
+    """Point a broken stream's descriptor at /dev/null, so that the interpreter's final flush
+    succeeds instead of printing 'Exception ignored ...'."""
+    try:
+        fd = stream.fileno()
+        null = os.open(os.devnull, os.O_WRONLY)
+    except (OSError, ValueError, AttributeError):
+        return
+    try:
+        os.dup2(null, fd)
+    except OSError:
+        pass
+    finally:
+        os.close(null)
+
+
+def _say(text: str) -> None:
+    """One line on stderr; a broken stderr is silenced, never raised."""
+    try:
+        sys.stderr.write(_one_line(text) + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        _silence(sys.stderr)
+
+
+def _out(text: str) -> None:
+    """One line on stdout; a failure becomes :class:`_StdoutError`."""
+    try:
+        print(text)
+    except (OSError, ValueError) as exc:  # ValueError: stdout closed
+        raise _StdoutError(exc) from None
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"flatswarm: error: {message}\n")
+        _say(f"flatswarm: error: {message}")
         raise SystemExit(2)
+
+    def _print_message(self, message: str, file: Any = None) -> None:
+        # argparse ignores a failed write; a failed --help on stdout must be reported.
+        if not message:
+            return
+        stream = file or sys.stderr
+        try:
+            stream.write(message)
+        except (OSError, ValueError) as exc:
+            if stream is sys.stdout:
+                raise _StdoutError(exc) from None
 
 
 def _finite(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not a number: {_q(text)}") from None
     if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be finite, got {_q(text)}")
     return v
 
 
+def _demo_vehicles(text: str) -> int:
+    try:
+        n = int(text) if len(text) <= 20 else 0
+    except ValueError:
+        n = 0
+    if not 1 <= n <= DEMO_MAX_VEHICLES:
+        raise argparse.ArgumentTypeError(
+            f"must be an integer in [1, {DEMO_MAX_VEHICLES}], got {_q(text)}"
+        )
+    return n
+
+
+def _output_folder(text: str) -> Path:
+    """``--out`` made and checked before anything runs: a writable folder in which none of
+    ``REPRODUCE_OUTPUTS`` is taken by a folder or a file that cannot be written."""
+    if text == "":
+        raise FlatswarmError("argument --out: must not be empty")
+    name, p = _q(text), Path(text)
+    try:
+        exists_elsewise = p.exists() and not p.is_dir()
+        if not exists_elsewise:
+            p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FlatswarmError(
+            f"argument --out: cannot create folder {name}: {_reason(exc)}"
+        ) from None
+    except ValueError as exc:  # an embedded NUL
+        raise FlatswarmError(f"argument --out: {name} is not a valid path: {exc}") from None
+    if exists_elsewise:
+        raise FlatswarmError(f"argument --out: {name} exists and is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".flatswarm-write-test-", dir=p)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise FlatswarmError(
+            f"argument --out: folder {name} is not writable: {_reason(exc)}"
+        ) from None
+    for fname in REPRODUCE_OUTPUTS:
+        target = p / fname
+        try:
+            st = os.stat(target)
+        except FileNotFoundError:
+            continue
+        except OSError as exc:
+            raise FlatswarmError(
+                f"argument --out: cannot use '{fname}' in {name}: {_reason(exc)}"
+            ) from None
+        if stat.S_ISDIR(st.st_mode):
+            raise FlatswarmError(
+                f"argument --out: '{fname}' in {name} is a folder; reproduce writes that file"
+            )
+        if not stat.S_ISREG(st.st_mode):
+            raise FlatswarmError(
+                f"argument --out: '{fname}' in {name} is not a regular file; "
+                "reproduce writes that file"
+            )
+        try:
+            with open(target, "ab"):  # neither truncates nor changes it
+                pass
+        except OSError as exc:
+            raise FlatswarmError(
+                f"argument --out: existing file '{fname}' in {name} is not writable: {_reason(exc)}"
+            ) from None
+    return p
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    out = _output_folder(args.out)
     from .experiments import reproduce
 
-    res = reproduce(Path(args.out), quick=args.quick, progress=not args.no_progress)
+    res = reproduce(out, quick=args.quick, progress=not args.no_progress)
     return 0 if all(res["acceptance"].values()) else 1
 
 
@@ -60,19 +248,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         v = getattr(args, opt)
         if v is not None and v is not False:
             given[fld] = tuple(v) if opt == "cutoff" else v
-    sc = Scenario.from_toml(args.scenario, **given) if args.scenario else Scenario(**given)
+    if args.scenario is not None:
+        sc = Scenario.from_toml(args.scenario, **given)
+    else:
+        sc = Scenario(**given)
     try:
-        res = simulate(sc)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the run's checks report instead
+            res = simulate(sc)
     except FlatswarmError as exc:  # valid input, but the run left the model's domain
         if args.json:
-            print(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
-        sys.stderr.write(f"flatswarm: run failed: {exc}\n")
+            _out(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
+        _say(f"flatswarm: run failed: {exc}")
         return 3
     summary = res.summary()
     if args.json:
-        print(json.dumps(summary))
+        _out(json.dumps(summary))
     else:
-        print(
+        _out(
             f"{sc.controller} controller, N={sc.vehicles}, measurement={sc.measurement}: "
             f"e_pos = {res.e_pos:.6f} m, e_max = {res.e_max:.6f} m, "
             f"mean communication set = {res.mean_comm_set:.2f}"
@@ -92,10 +285,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     X = downwash_coupling().sampler(jax.random.PRNGKey(0), n)  # type: ignore[misc]
     Z = net.state_to_flat(X)
     X2, _ = net.flat_to_state(Z, jnp.zeros((n, 2)))
-    print(f"planar quadrotors under exact downwash, N={n}: stages {net.stages}")
-    print(f"round trip |Φ(Λ(X)) − X| = {float(jnp.max(jnp.abs(X2 - X))):.2e}")
+    _out(f"planar quadrotors under exact downwash, N={n}: stages {net.stages}")
+    _out(f"round trip |Φ(Λ(X)) − X| = {float(jnp.max(jnp.abs(X2 - X))):.2e}")
     for i in range(n):
-        print(f"  vehicle {i}: information set of Ψ = {net.information_set(i, 5, X)}")
+        _out(f"  vehicle {i}: information set of Ψ = {net.information_set(i, 5, X)}")
     return 0
 
 
@@ -127,16 +320,67 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(run=_cmd_simulate)
 
     demo = sub.add_parser("demo", help="evaluate the joint flat map on a quadrotor formation")
-    demo.add_argument("--vehicles", type=int, default=4, help="number of vehicles N (default 4)")
+    demo.add_argument("--vehicles", type=_demo_vehicles, default=4,
+                      help=f"vehicles N, 1 to {DEMO_MAX_VEHICLES} (default 4)")  # fmt: skip
     demo.set_defaults(run=_cmd_demo)
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``flatswarm`` console script."""
-    args = build_parser().parse_args(argv)
+def _robust_streams() -> None:
+    """Write what the locale cannot encode as backslash escapes instead of failing."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="backslashreplace")
+            except (ValueError, OSError, TypeError, io.UnsupportedOperation):
+                pass
+
+
+def _stdout_broken() -> BaseException | None:
+    """The error of flushing stdout, or None when it flushes."""
     try:
-        return int(args.run(args))
+        sys.stdout.flush()
+    except (OSError, ValueError) as exc:
+        return exc
+    return None
+
+
+def _run(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.run(args))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``flatswarm`` console script; returns the exit code (see module)."""
+    _robust_streams()
+    stdout_error: BaseException | None = None
+    try:
+        code = _run(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, already reported)
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    except KeyboardInterrupt:
+        _say("flatswarm: interrupted")
+        code = 130
+    except _StdoutError as exc:
+        stdout_error, code = exc, 2
     except FlatswarmError as exc:
-        sys.stderr.write(f"flatswarm: error: {exc}\n")
-        return 2
+        _say(f"flatswarm: error: {exc}")
+        code = 2
+    except OSError as exc:  # from the environment: a full disk under --out, stdout closed, ...
+        stdout_error = exc if isinstance(exc, BrokenPipeError) else _stdout_broken()
+        if stdout_error is None:
+            where = f": {_q(str(exc.filename))}" if exc.filename else ""
+            _say(f"flatswarm: error: OS error: {_reason(exc)}{where}")
+        code = 2
+    except Exception as exc:
+        _say(f"flatswarm: internal error: {type(exc).__name__}: {_reason(exc)}")
+        code = 4
+    if stdout_error is None:
+        stdout_error = _stdout_broken()
+    if stdout_error is not None:
+        _silence(sys.stdout)
+        _say(f"flatswarm: error: cannot write to standard output: {_reason(stdout_error)}")
+        if code == 0:
+            code = 2
+    return code

@@ -6,17 +6,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless; figures are written to files only
-
 import jax.numpy as jnp
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
+from matplotlib.figure import Figure
 
 from ..systems import downwash_force, load_quadrotor_params
-from ._simulation import SimulationResult
+from ._simulation import CrossingResult
 
 COLORS = {"nominal": "tab:red", "approximate": "tab:orange", "exact": "tab:blue"}
 
@@ -25,7 +21,8 @@ def fig_downwash(path: Path, rho: float = 1.0, dys: Sequence[float] = (0.5, 1.0,
     """Fig. 2: F_D against δx at several δy, for T = m g."""
     p = load_quadrotor_params(rho=rho)
     dx = np.linspace(-1.5, 1.5, 301)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for dy in dys:
         d = jnp.stack([jnp.asarray(dx), jnp.full(dx.shape, dy)], axis=-1)
         ax.plot(
@@ -40,13 +37,13 @@ def fig_downwash(path: Path, rho: float = 1.0, dys: Sequence[float] = (0.5, 1.0,
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
-def fig_errors(path: Path, runs: dict[str, SimulationResult]) -> Path:
+def fig_errors(path: Path, runs: dict[str, CrossingResult]) -> Path:
     """Fig. 3: position error over time, averaged over the vehicles, per controller."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for name, res in runs.items():
         e = res.errors.mean(axis=1)
         ax.semilogy(res.t, np.maximum(e, 1e-12), label=f"{name} (e_pos = {res.e_pos:.2g} m)",
@@ -58,13 +55,13 @@ def fig_errors(path: Path, runs: dict[str, SimulationResult]) -> Path:
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
-def fig_trajectories(path: Path, runs: dict[str, SimulationResult]) -> Path:
+def fig_trajectories(path: Path, runs: dict[str, CrossingResult]) -> Path:
     """Fig. 4: trajectories with their references (dotted grey), one panel per controller."""
-    fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 4), sharey=True, squeeze=False)
+    fig = Figure(figsize=(5 * len(runs), 4))
+    axes = fig.subplots(1, len(runs), sharey=True, squeeze=False)
     for ax, (name, res) in zip(axes[0], runs.items(), strict=True):
         for i in range(res.positions.shape[1]):
             ax.plot(res.references[:, i, 0], res.references[:, i, 1], ":", color="grey")
@@ -80,7 +77,6 @@ def fig_trajectories(path: Path, runs: dict[str, SimulationResult]) -> Path:
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
@@ -94,7 +90,8 @@ def fig_sweep(path: Path, sweep: list[dict[str, Any]], exact: float, nominal: fl
     q1 = np.array([s["e_pos_q1"] for s in sweep])
     q3 = np.array([s["e_pos_q3"] for s in sweep])
     comm = np.array([s["mean_comm_set"] for s in sweep])
-    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    fig = Figure(figsize=(6.5, 4.8))
+    ax = fig.subplots()
     ax.errorbar(d, med, yerr=[med - q1, q3 - med], fmt="o-", capsize=3, color=COLORS["approximate"],
                 label="approximate (median, IQR over vehicles)")  # fmt: skip
     ax.axhline(exact, color=COLORS["exact"], ls="--", label=f"exact, median ({exact:.2g} m)")
@@ -113,15 +110,15 @@ def fig_sweep(path: Path, sweep: list[dict[str, Any]], exact: float, nominal: fl
     ax.set_title(f"Cut-off sweep, N = {sweep[0].get('vehicles', '?')}")
     fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
-def animate(path: Path, res: SimulationResult, frames: int = 50, title: str = "") -> Path:
+def animate(path: Path, res: CrossingResult, frames: int = 50, title: str = "") -> Path:
     """GIF of the crossing with per-vehicle downwash arrows (length ∝ F_D)."""
     K, N, _ = res.positions.shape
     idx = np.linspace(0, K - 1, frames).astype(int)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     lo, hi = res.references[..., 0].min() - 0.5, res.references[..., 0].max() + 0.5
     ax.set_xlim(lo, hi)
     ax.set_ylim(0, res.references[..., 1].max() + 1)
@@ -145,5 +142,4 @@ def animate(path: Path, res: SimulationResult, frames: int = 50, title: str = ""
 
     anim = animation.FuncAnimation(fig, update, frames=frames, blit=False)
     anim.save(path, writer=animation.PillowWriter(fps=10))
-    plt.close(fig)
     return path

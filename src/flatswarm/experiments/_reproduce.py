@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from . import _figures
 from ._scenario import Scenario
-from ._simulation import SimulationResult, simulate, simulate_cutoffs
+from ._simulation import CrossingResult, simulate, simulate_cutoffs
 
 #: The paper's N = 4 results (§6.4), mean position error [m].
 PAPER_TABLE = {"nominal": 0.0572, "approximate": 0.015, "exact": 0.0001}
@@ -24,7 +24,7 @@ SWEEP_QUICK = (0.5, 1.5, 3.0, 5.0)
 SWEEP_NOISE = 0.1
 
 
-def _sweep_row(d: float, res: SimulationResult) -> dict[str, Any]:
+def _sweep_row(d: float, res: CrossingResult) -> dict[str, Any]:
     per = res.e_pos_per_vehicle
     return {
         "cutoff": d,
@@ -76,8 +76,8 @@ def reproduce(
     steps = ["table (model)", "table (sensor)", "sweep", "figures", "animations"]
     bar = tqdm(total=len(steps), disable=not progress, desc="reproduce", unit="stage")
 
-    runs: dict[str, SimulationResult] = {}
-    sensor: dict[str, SimulationResult] = {}
+    runs: dict[str, CrossingResult] = {}
+    sensor: dict[str, CrossingResult] = {}
     for meas, store in (("model", runs), ("sensor", sensor)):
         bar.set_postfix_str(f"table ({meas})")
         for name in ("nominal", "approximate", "exact"):

@@ -1,15 +1,22 @@
 """The experiment's scenario (paper §6): typed, validated, readable from TOML.
 
-Every field is checked on construction; a bad one raises :class:`FlatswarmError` naming it.
+Every field is checked on construction; a bad one raises :class:`FlatswarmError` naming it and,
+for numbers, the allowed range. The checks are by class rather than by case: every number has a
+finite range, the step count and the memory of a run are estimated and bounded before anything is
+allocated (:meth:`Scenario.estimate`), and every value quoted in a message is escaped and capped
+(:func:`quote`), so a message is always one short line.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import reprlib
+import stat
 import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 from .._errors import FlatswarmError
 
@@ -18,18 +25,113 @@ MeasurementKind = Literal["model", "sensor"]
 CONTROLLERS: tuple[str, ...] = ("exact", "approximate", "nominal")
 MEASUREMENTS: tuple[str, ...] = ("model", "sensor")
 
+#: Most simulation steps (duration / dt) one scenario may ask for.
+MAX_STEPS = 10**7
+#: Most memory [bytes] a run may need by :meth:`Scenario.estimate` (8 GiB).
+MEMORY_BUDGET = 8 * 2**30
+#: Largest scenario file [bytes] :meth:`Scenario.from_toml` reads (1 MiB).
+MAX_SCENARIO_BYTES = 2**20
+#: Longest quoted value in a message [characters], ellipsis included.
+QUOTE_LIMIT = 80
+#: Bounds of the LQR weights q, r: outside them ``control.lqr`` fails or loses all precision.
+LQR_WEIGHT_RANGE = (1e-8, 1e8)
+#: Densest medium [kg/m³] (denser than any liquid at room conditions; water is 1000).
+MAX_RHO = 2e4
+#: Largest distance [m] a vehicle may travel in one run (speed · duration).
+MAX_TRAVEL = 1e5
+#: Relative tolerance of "dt divides duration".
+DIVIDE_RTOL = 1e-9
 
-def _number(name: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+# (low, high, low end open): every number has a finite range.
+_RANGES: dict[str, tuple[float, float, bool]] = {
+    "cutoff": (0.0, 1e3, True),  # m
+    "speed": (0.0, 100.0, False),  # m/s
+    "duration": (0.0, math.inf, True),  # s; bounded through the step count
+    "dt": (1e-6, 1.0, False),  # s
+    "rho": (0.0, MAX_RHO, False),  # kg/m³
+    "spacing": (0.0, 1e3, False),  # m
+    "altitudes": (-1e4, 1e4, False),  # m
+    "observer_bandwidth": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt with the sensor measurement
+    "lqr_q": (*LQR_WEIGHT_RANGE, False),
+    "lqr_r": (*LQR_WEIGHT_RANGE, False),
+}
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = QUOTE_LIMIT
+_REPR.maxother = QUOTE_LIMIT
+_REPR.maxlong = 40
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
+_REPR.maxlevel = 3
+
+
+def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` escaped onto one line and capped at ``limit`` characters ("..." marks a cut).
+
+    Never raises: an int too long for ``str`` or an object whose ``repr`` fails is named by type.
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
+        s = f"<int of {value.bit_length()} bits>"
+    else:
+        try:
+            s = _REPR.repr(value)
+        except Exception:
+            s = f"<{type(value).__name__}>"
+    s = "".join(c if c.isprintable() else repr(c)[1:-1] for c in s)
+    if len(s) <= limit:
+        return s
+    half = max(0, limit - 3) // 2
+    return s[:half] + "..." + s[len(s) - half :]
+
+
+def clip(text: str, limit: int = 300) -> str:
+    """Free text (an OS or parser message) escaped onto one line and capped at ``limit``."""
+    text = text[: 2 * limit]
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _range_text(lo: float, hi: float, lo_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{']' if math.isfinite(hi) else ')'}"
+
+
+def _number(name: str, v: Any) -> float:
+    """``v`` as a finite float inside the field's range, else a :class:`FlatswarmError`."""
+    lo, hi, lo_open = _RANGES[name]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise FlatswarmError(f"scenario field '{name}' must be a number, got {v!r}")
-    x = float(v)
+        raise FlatswarmError(f"scenario field '{name}' must be a number, got {quote(v)}")
+    try:
+        x = float(v)
+    except OverflowError:
+        x = math.inf if v > 0 else -math.inf
     if not math.isfinite(x):
-        raise FlatswarmError(f"scenario field '{name}' must be finite, got {v!r}")
-    if positive and x <= 0:
-        raise FlatswarmError(f"scenario field '{name}' must be > 0, got {v!r}")
-    if nonneg and x < 0:
-        raise FlatswarmError(f"scenario field '{name}' must be >= 0, got {v!r}")
+        raise FlatswarmError(f"scenario field '{name}' must be finite, got {quote(v)}")
+    allowed = f"(allowed: {_range_text(lo, hi, lo_open)})"
+    if lo_open and x <= lo:
+        raise FlatswarmError(f"scenario field '{name}' must be > {lo:g} {allowed}, got {quote(v)}")
+    if not lo_open and x < lo:
+        raise FlatswarmError(f"scenario field '{name}' must be >= {lo:g} {allowed}, got {quote(v)}")
+    if x > hi:
+        raise FlatswarmError(f"scenario field '{name}' must be <= {hi:g} {allowed}, got {quote(v)}")
     return x
+
+
+def _count(k: int) -> str:
+    return str(k) if k < 10**9 else f"{k:.3g}"
+
+
+def _gib(nbytes: float) -> str:
+    return f"{nbytes / 2**30:.3g} GiB"
+
+
+class Estimate(NamedTuple):
+    """Rough cost of one ``simulate`` run (see :meth:`Scenario.estimate`)."""
+
+    steps: int
+    memory_bytes: float
+    seconds: float
+
+    def __str__(self) -> str:
+        return f"{_count(self.steps)} steps, {_gib(self.memory_bytes)}, {self.seconds:.3g} s"
 
 
 @dataclass(frozen=True)
@@ -42,12 +144,19 @@ class Scenario:
         controller: "exact", "approximate" or "nominal" (Algorithm 1 with that coupling model).
         measurement: "model" (flat state rebuilt through the controller's own coupling model, the
             paper's reading) or "sensor" (true acceleration plus a Luenberger observer for jerk).
-        cutoff: δ̄ = (δ̄x, δ̄y) [m] of the approximate model.
-        speed: v [m/s]; duration: T [s]; dt: RK4 step τ and control period [s].
-        rho: air density [kg/m³] (default 1.0, see README); torque: apply the drag torque τ_D.
-        spacing: vertical spacing [m]; altitudes: explicit altitudes [m], one per vehicle.
-        observer_bandwidth: double pole of the jerk observer [rad/s] (sensor measurement).
-        lqr_q, lqr_r: flat-space LQR weights, Q = q·I, R = r·I.
+        cutoff: δ̄ = (δ̄x, δ̄y) [m] of the approximate model, each in (0, 1000].
+        speed: v [m/s] in [0, 100]; duration: T [s] > 0, with v·T ≤ ``MAX_TRAVEL``;
+            dt: RK4 step τ and control period [s] in [1e-6, 1], dividing T into whole steps.
+        rho: air density [kg/m³] in [0, ``MAX_RHO``] (default 1.0, see README);
+            torque: apply the drag torque τ_D.
+        spacing: vertical spacing [m] in [0, 1000]; altitudes: explicit altitudes [m], one per
+            vehicle, each in [-1e4, 1e4].
+        observer_bandwidth: double pole of the jerk observer [rad/s] in (0, 1e6]; with the sensor
+            measurement also ≤ 1/dt (the observer is integrated by explicit Euler).
+        lqr_q, lqr_r: flat-space LQR weights, Q = q·I, R = r·I, each in ``LQR_WEIGHT_RANGE``.
+
+    The run's size is bounded too: at most ``MAX_STEPS`` steps and ``MEMORY_BUDGET`` bytes by
+    :meth:`estimate`, checked before anything is allocated.
     """
 
     vehicles: int = 4
@@ -68,53 +177,86 @@ class Scenario:
     def __post_init__(self) -> None:
         n = self.vehicles
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise FlatswarmError(f"scenario field 'vehicles' must be an integer >= 1, got {n!r}")
-        if self.controller not in CONTROLLERS:
+            raise FlatswarmError(
+                f"scenario field 'vehicles' must be an integer >= 1, got {quote(n)}"
+            )
+        if not isinstance(self.controller, str) or self.controller not in CONTROLLERS:
             raise FlatswarmError(
                 f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
-                f"got {self.controller!r}"
+                f"got {quote(self.controller)}"
             )
-        if self.measurement not in MEASUREMENTS:
+        if not isinstance(self.measurement, str) or self.measurement not in MEASUREMENTS:
             raise FlatswarmError(
                 f"scenario field 'measurement' must be one of {', '.join(MEASUREMENTS)}, "
-                f"got {self.measurement!r}"
+                f"got {quote(self.measurement)}"
             )
         if not isinstance(self.cutoff, (tuple, list)) or len(self.cutoff) != 2:
             raise FlatswarmError(
-                f"scenario field 'cutoff' must be two numbers, got {self.cutoff!r}"
+                f"scenario field 'cutoff' must be two numbers, got {quote(self.cutoff)}"
             )
-        cut = tuple(_number("cutoff", c, positive=True) for c in self.cutoff)
-        object.__setattr__(self, "cutoff", cut)
-        for name, kw in (
-            ("speed", {"nonneg": True}),
-            ("duration", {"positive": True}),
-            ("dt", {"positive": True}),
-            ("rho", {"nonneg": True}),
-            ("spacing", {"nonneg": True}),
-            ("observer_bandwidth", {"positive": True}),
-            ("lqr_q", {"positive": True}),
-            ("lqr_r", {"positive": True}),
-        ):
-            object.__setattr__(self, name, _number(name, getattr(self, name), **kw))
+        object.__setattr__(self, "cutoff", tuple(_number("cutoff", c) for c in self.cutoff))
+        for name in (
+            "speed", "duration", "dt", "rho", "spacing", "observer_bandwidth", "lqr_q", "lqr_r",
+        ):  # fmt: skip
+            object.__setattr__(self, name, _number(name, getattr(self, name)))
         if not isinstance(self.torque, bool):
             raise FlatswarmError(
-                f"scenario field 'torque' must be true or false, got {self.torque!r}"
+                f"scenario field 'torque' must be true or false, got {quote(self.torque)}"
             )
-        if self.dt > self.duration:
-            raise FlatswarmError(f"scenario field 'dt' ({self.dt}) exceeds 'duration'")
+        self._check_time()
         if self.altitudes is not None:
             if not isinstance(self.altitudes, (tuple, list)):
                 raise FlatswarmError(
-                    f"scenario field 'altitudes' must be a list of numbers, got {self.altitudes!r}"
+                    "scenario field 'altitudes' must be a list of numbers, "
+                    f"got {quote(self.altitudes)}"
+                )
+            if len(self.altitudes) != n:
+                raise FlatswarmError(
+                    f"scenario field 'altitudes' needs {quote(n)} values (one per vehicle), "
+                    f"got {len(self.altitudes)}"
                 )
             alts = tuple(_number("altitudes", a) for a in self.altitudes)
-            if len(alts) != n:
-                raise FlatswarmError(
-                    f"scenario field 'altitudes' needs {n} values (one per vehicle), "
-                    f"got {len(alts)}"
-                )
             object.__setattr__(self, "altitudes", alts)
+        self._check_size()  # before anything of size N is built
         self._check_altitudes()
+
+    def _check_time(self) -> None:
+        T, dt = self.duration, self.dt
+        if dt > T:
+            raise FlatswarmError(
+                f"scenario field 'dt' ({quote(dt)}) exceeds 'duration' ({quote(T)})"
+            )
+        steps = self.steps
+        if steps > MAX_STEPS:
+            raise FlatswarmError(
+                f"scenario fields 'duration' ({quote(T)}) and 'dt' ({quote(dt)}) give "
+                f"{_count(steps)} steps, more than the limit of {MAX_STEPS} "
+                f"(estimate: {self.estimate()})"
+            )
+        if abs(steps * dt - T) > DIVIDE_RTOL * T:
+            raise FlatswarmError(
+                f"scenario field 'dt' ({quote(dt)}) must divide 'duration' ({quote(T)}) into whole "
+                f"steps (duration/dt = {T / dt:.10g})"
+            )
+        if self.speed * T > MAX_TRAVEL:
+            raise FlatswarmError(
+                f"scenario fields 'speed' ({quote(self.speed)}) and 'duration' ({quote(T)}): "
+                f"speed·duration = {self.speed * T:.3g} m exceeds {MAX_TRAVEL:g} m"
+            )
+        if self.measurement == "sensor" and self.observer_bandwidth * dt > 1.0:
+            raise FlatswarmError(
+                f"scenario field 'observer_bandwidth' ({quote(self.observer_bandwidth)}) must be "
+                f"<= 1/dt = {1 / dt:.6g} with measurement = 'sensor' (explicit-Euler observer)"
+            )
+
+    def _check_size(self) -> None:
+        est = self.estimate()
+        if est.memory_bytes > MEMORY_BUDGET:
+            raise FlatswarmError(
+                f"scenario field 'vehicles' ({quote(self.vehicles)}) over {est.steps} steps needs "
+                f"about {_gib(est.memory_bytes)}, more than the budget of {_gib(MEMORY_BUDGET)} "
+                f"(estimate: {est}); use fewer 'vehicles' or fewer steps ('duration', 'dt')"
+            )
 
     def _check_altitudes(self) -> None:
         alts = self.altitude_list()
@@ -140,8 +282,27 @@ class Scenario:
 
     @property
     def steps(self) -> int:
-        """⌊T/τ⌋ (with a tolerance for floating point)."""
-        return math.floor(self.duration / self.dt + 1e-9)
+        """T/τ, a whole number by construction (rounded against floating point)."""
+        return max(1, round(min(self.duration / self.dt, 1e30)))
+
+    def estimate(self) -> Estimate:
+        """Rough cost of simulating this scenario: steps, memory [bytes] and time [s].
+
+        Memory: every step records the states X (N, 4, 2), inputs U (N, 2), references (N, 2) and
+        downwash (N,) as float64, a boolean graph (N, N) and a domain flag (N,), so
+        ``steps · (13·8·N + N² + N)`` bytes, plus a working set of about ``64·N²`` bytes for the
+        all-pairs downwash. Time: about 5 µs per vehicle-step plus 10 ns · N² per step, an order of
+        magnitude from the CPU benchmarks only (compilation not included). Cheap: nothing of size
+        N is built, so it can refuse N = 10⁹ at once.
+        """
+        try:
+            n = float(self.vehicles)
+        except OverflowError:
+            n = math.inf
+        k = self.steps
+        memory = k * (13 * 8 * n + n * n + n) + 64 * n * n
+        seconds = k * (5e-6 * n + 1e-8 * n * n)
+        return Estimate(steps=k, memory_bytes=memory, seconds=seconds)
 
     def with_(self, **changes: Any) -> Scenario:
         """A validated copy with some fields changed."""
@@ -157,25 +318,38 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> Scenario:
-        """Read a scenario file; its keys are the field names. Unknown keys are errors."""
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise FlatswarmError(f"scenario file '{p}' does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise FlatswarmError(f"scenario file '{p}' cannot be read: {exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise FlatswarmError(f"scenario file '{p}' is not valid TOML: {exc}") from None
-        table = data.get("scenario", {})
-        if not isinstance(table, dict):
-            raise FlatswarmError(f"scenario file '{p}': 'scenario' must be a table, got {table!r}")
-        data = {**table, **{k: v for k, v in data.items() if k != "scenario"}}
+        """Read a scenario file; its keys are the field names, at the top level or all in one
+        ``[scenario]`` table (not both). Unknown keys are errors; ``overrides`` win over the file.
+
+        The file must be a regular file of at most ``MAX_SCENARIO_BYTES``, UTF-8 TOML.
+        """
+        name, data = _read_toml(path)
+        if "scenario" in data:
+            table = data["scenario"]
+            if not isinstance(table, dict):
+                raise FlatswarmError(
+                    f"scenario file {name}: 'scenario' must be a table, got {quote(table)}"
+                )
+            others = [k for k in data if k != "scenario"]
+            twice = [k for k in others if k in table]
+            if twice:
+                raise FlatswarmError(
+                    f"scenario file {name}: key {quote(twice[0])} is given twice, in the "
+                    "[scenario] table and at the top level"
+                )
+            if others:
+                raise FlatswarmError(
+                    f"scenario file {name}: top-level key {quote(others[0])} beside a [scenario] "
+                    "table; give all fields in the table or all at the top level"
+                )
+            data = dict(table)
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(str(k) for k in {*data, *overrides} - known)
         if unknown:
+            shown = ", ".join(_key(k) for k in unknown[:5])
+            more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
             raise FlatswarmError(
-                f"scenario file '{p}': unknown field(s) {', '.join(unknown)}; "
+                f"scenario file {name}: unknown field(s) {shown}{more}; "
                 f"known: {', '.join(sorted(known))}"
             )
         for key in ("cutoff", "altitudes"):
@@ -183,3 +357,70 @@ class Scenario:
                 data[key] = tuple(data[key])
         data.update(overrides)
         return cls(**data)
+
+
+def _key(k: str) -> str:
+    """A TOML key for a message: bare if it is a short identifier, else quoted and escaped."""
+    return k if k.isidentifier() and len(k) <= 40 else quote(k, 40)
+
+
+def _read_toml(path: str | Path) -> tuple[str, dict[str, Any]]:
+    """(quoted name, parsed table) of a scenario file; refuses anything but a small regular file
+    before reading it, and turns every parser failure into a :class:`FlatswarmError`."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise FlatswarmError(f"scenario file must be a path, got {quote(path)}")
+    if os.fspath(path) in ("", b""):
+        raise FlatswarmError("scenario file path is empty")
+    p = Path(path)
+    name = quote(str(p))
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise FlatswarmError(f"scenario file {name} does not exist") from None
+    except (OSError, ValueError) as exc:
+        raise FlatswarmError(f"scenario file {name} cannot be read: {_os_reason(exc)}") from None
+    _check_regular(name, st)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+        with os.fdopen(fd, "rb") as fh:
+            _check_regular(name, os.fstat(fh.fileno()))  # the file may have changed since stat
+            raw = fh.read(MAX_SCENARIO_BYTES + 1)
+    except (OSError, ValueError) as exc:
+        raise FlatswarmError(f"scenario file {name} cannot be read: {_os_reason(exc)}") from None
+    if len(raw) > MAX_SCENARIO_BYTES:
+        raise FlatswarmError(f"scenario file {name} is larger than {MAX_SCENARIO_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FlatswarmError(
+            f"scenario file {name} is not UTF-8 text (byte {exc.start}: {clip(exc.reason, 60)})"
+        ) from None
+    try:
+        data = tomllib.loads(text)
+    except (RecursionError, MemoryError):
+        raise FlatswarmError(
+            f"scenario file {name} is not valid TOML: nested too deeply or too large to parse"
+        ) from None
+    except ValueError as exc:  # tomllib.TOMLDecodeError, or an integer too long for int()
+        raise FlatswarmError(f"scenario file {name} is not valid TOML: {clip(str(exc))}") from None
+    return name, data
+
+
+def _check_regular(name: str, st: os.stat_result) -> None:
+    if stat.S_ISDIR(st.st_mode):
+        raise FlatswarmError(f"scenario file {name} is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or special file"
+        raise FlatswarmError(f"scenario file {name} is {kind}, not a regular file")
+    if st.st_size > MAX_SCENARIO_BYTES:
+        raise FlatswarmError(
+            f"scenario file {name} has {st.st_size} bytes, more than the limit of "
+            f"{MAX_SCENARIO_BYTES} (1 MiB)"
+        )
+
+
+def _os_reason(exc: BaseException) -> str:
+    """The reason of an OS error without the file name (the caller quotes it, capped)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return clip(exc.strerror, 120)
+    return clip(str(exc) or type(exc).__name__, 120)

@@ -2,11 +2,18 @@
 
 from ._chain import integrator_chain
 from ._downwash import downwash_coupling, downwash_force, downwash_torque
-from ._quadrotor import QuadrotorParams, load_quadrotor_params, planar_quadrotor
+from ._quadrotor import (
+    VEHICLE_FIELDS,
+    QuadrotorParams,
+    load_quadrotor_params,
+    planar_quadrotor,
+    vehicle_params,
+)
 from ._random import random_coupling, random_network, random_subsystem
 from ._unicycle import unicycle
 
 __all__ = [
+    "VEHICLE_FIELDS",
     "QuadrotorParams",
     "downwash_coupling",
     "downwash_force",
@@ -18,4 +25,5 @@ __all__ = [
     "random_network",
     "random_subsystem",
     "unicycle",
+    "vehicle_params",
 ]

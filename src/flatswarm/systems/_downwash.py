@@ -6,37 +6,57 @@ NOTES.md item 3 (torque bounds −L/2..L/2; wind centred under the upper vehicle
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import erf
 
 from .._coupling import Coupling
+from .._errors import FlatswarmError
 from .._types import Array
 from ._quadrotor import QuadrotorParams, load_quadrotor_params
 
 Mode = Literal["exact", "approximate"]
 
 
-def downwash_force(delta: Array, thrust: Array, p: QuadrotorParams) -> Array:
+def downwash_force(
+    delta: Array,
+    thrust: Array,
+    p: QuadrotorParams,
+    L_top: Array | float | None = None,
+    L_bottom: Array | float | None = None,
+) -> Array:
     """Vertical drag force F_D(δ, T) [N] on the lower vehicle (negative: downward).
 
     Args:
         delta: (..., 2) separation p^top − p^bottom [m], δy > 0.
         thrust: (...) thrust of the upper vehicle [N].
+        p: the downwash constants C1, C2, C_D, ρ (and the default size L).
+        L_top: size of the upper vehicle, which scales its wind (V ∝ L/δy); default ``p.L``.
+        L_bottom: size of the lower vehicle, the span the drag is integrated over; default ``p.L``.
     """
     dx, dy = delta[..., 0], delta[..., 1]
+    Lt = p.L if L_top is None else L_top
+    Lb = p.L if L_bottom is None else L_bottom
     c2 = p.C2
     a = jnp.sqrt(2.0 * c2) / dy
-    scale = p.C3 * jnp.sqrt(jnp.pi) * p.L**2 * thrust / (2.0 * jnp.sqrt(2.0 * c2) * dy)
-    return -scale * (erf(a * (dx + p.L / 2)) - erf(a * (dx - p.L / 2)))
+    scale = p.C3 * jnp.sqrt(jnp.pi) * Lt**2 * thrust / (2.0 * jnp.sqrt(2.0 * c2) * dy)
+    return -scale * (erf(a * (dx + Lb / 2)) - erf(a * (dx - Lb / 2)))
 
 
-def downwash_torque(delta: Array, thrust: Array, p: QuadrotorParams) -> Array:
+def downwash_torque(
+    delta: Array,
+    thrust: Array,
+    p: QuadrotorParams,
+    L_top: Array | float | None = None,
+    L_bottom: Array | float | None = None,
+) -> Array:
     """Drag torque τ_D(δ, T) [N m] on the lower vehicle; odd in δx, < 0 for δx > 0."""
     dx, dy = delta[..., 0], delta[..., 1]
-    c2, half = p.C2, p.L / 2
+    Lt = p.L if L_top is None else L_top
+    Lb = p.L if L_bottom is None else L_bottom
+    c2, half = p.C2, Lb / 2
     k = 2.0 * c2 / dy**2
     sk = jnp.sqrt(k)
     first = dy**2 / (4.0 * c2) * (jnp.exp(-k * (dx - half) ** 2) - jnp.exp(-k * (dx + half) ** 2))
@@ -47,20 +67,7 @@ def downwash_torque(delta: Array, thrust: Array, p: QuadrotorParams) -> Array:
         / (2.0 * jnp.sqrt(2.0 * c2))
         * (erf(sk * (dx - half)) - erf(sk * (dx + half)))
     )
-    return p.C3 * thrust * p.L**2 / dy**2 * (first + second)
-
-
-def _pair_terms(
-    p_top: Array, T_top: Array, p_bot: Array, active: Array, p: QuadrotorParams, torque: bool
-) -> tuple[Array, Array]:
-    """Force and torque of upper vehicles on lower ones, zero where ``active`` is False."""
-    delta = p_top - p_bot
-    # Double-where: inactive pairs (the vehicle itself, vehicles below) must not produce inf
-    # even in discarded branches, or derivatives pick up NaN.
-    safe = jnp.where(active[..., None], delta, jnp.array([0.0, 1.0]))
-    F = jnp.where(active, downwash_force(safe, T_top, p), 0.0)
-    tau = jnp.where(active, downwash_torque(safe, T_top, p), 0.0) if torque else jnp.zeros_like(F)
-    return F, tau
+    return p.C3 * thrust * Lt**2 / dy**2 * (first + second)
 
 
 def downwash_coupling(
@@ -71,12 +78,14 @@ def downwash_coupling(
     torque: bool = False,
     min_gap: float = 1e-3,
 ) -> Coupling:
-    """Downwash as a :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
+    """Downwash as a pairwise :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
 
     Args:
-        params: vehicle and downwash parameters (default: the paper's table, ρ = 1).
+        params: downwash constants and gravity (default: the paper's table, ρ = 1). The vehicles'
+            own mass, inertia and size come from the network's per-vehicle parameters
+            (``uses_params``), so vehicles may differ.
         mode: ``"exact"`` — every vehicle above acts with its true thrust T^j (lower-triangular:
-            Δ^i_2 reads x^j_3 of j < i); ``"approximate"`` — F̂_D(δ) = F_D(δ, m g), only vehicles
+            Δ^i_2 reads x^j_3 of j < i); ``"approximate"`` — F̂_D(δ) = F_D(δ, m^j g), only vehicles
             inside the cut-off box −δ̄ ≺ δ ≺ δ̄ (strongly lower-triangular: reads positions only).
         cutoff: δ̄ = (δ̄x, δ̄y) [m] for the approximate mode.
         torque: also apply τ_D on ω̇ (order 4).
@@ -88,44 +97,40 @@ def downwash_coupling(
     p = params if params is not None else load_quadrotor_params()
     approx = mode == "approximate"
     if mode not in ("exact", "approximate"):
-        raise ValueError(f"mode must be 'exact' or 'approximate', got {mode!r}")
+        raise FlatswarmError(f"downwash mode must be 'exact' or 'approximate', got {mode!r}")
     # Left as given (float or traced array) so a sweep can vmap over the cut-off.
     cx, cy = cutoff[0], cutoff[1]
-    hover = p.mass * p.gravity
+    g = p.gravity
 
-    def active(pj: Array, pi: Array) -> Array:
-        above = pj[..., 1] > pi[..., 1]
+    def active(d: Array) -> Array:
+        above = d[..., 1] > 0
         if not approx:
             return above
-        d = pj - pi
         return above & (jnp.abs(d[..., 0]) < cx) & (jnp.abs(d[..., 1]) < cy)
 
-    def thrust(X: Array) -> Array:
-        return jnp.full(X.shape[0], hover) if approx else X[:, 2, 0]
+    def pair(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+        d = xj[0] - xi[0]  # p^top − p^bottom
+        act = active(d)
+        # Double-where: inactive pairs (the vehicle itself, vehicles below) must not produce inf
+        # even in discarded branches, or derivatives pick up NaN.
+        safe = jnp.where(act, d, jnp.array([0.0, 1.0]))
+        T = pj["mass"] * g if approx else xj[2, 0]
+        F = jnp.where(act, downwash_force(safe, T, p, pj["L"], pi["L"]), 0.0)
+        zero = jnp.zeros(2)
+        rows = [zero, jnp.stack([jnp.zeros_like(F), F / pi["mass"]]), zero]
+        if torque:
+            tau = jnp.where(act, downwash_torque(safe, T, p, pj["L"], pi["L"]), 0.0)
+            rows.append(jnp.stack([jnp.zeros_like(tau), tau / pi["inertia"]]))
+        else:
+            rows.append(zero)
+        return jnp.stack(rows)
 
-    def assemble(F: Array, tau: Array) -> Array:
-        zero = jnp.zeros_like(F)
-        acc = jnp.stack([zero, F / p.mass], axis=-1)
-        rows = [jnp.zeros_like(acc), acc, jnp.zeros_like(acc)]
-        rows.append(jnp.stack([zero, tau / p.inertia], axis=-1))
-        return jnp.stack(rows, axis=-2)
-
-    def delta(X: Array) -> Array:
+    def graph(X: Array, params: Any = None) -> Array:
         pos = X[:, 0]
-        act = active(pos[:, None], pos[None, :])  # [j, i]
-        F, tau = _pair_terms(pos[:, None], thrust(X)[:, None], pos[None, :], act, p, torque)
-        return assemble(F.sum(axis=0), tau.sum(axis=0))
-
-    def row(X: Array, i: Array) -> Array:
-        pos = X[:, 0]
-        act = active(pos, pos[i])
-        F, tau = _pair_terms(pos, thrust(X), pos[i], act, p, torque)
-        return assemble(F.sum(), tau.sum())
-
-    def graph(X: Array) -> Array:
-        pos = X[:, 0]
-        A = active(pos[:, None], pos[None, :])
+        A = active(pos[:, None] - pos[None, :])  # [j, i]
         return A & ~jnp.eye(X.shape[0], dtype=bool)
+
+    hover = p.mass * g
 
     def sampler(key: Array, n: int) -> Array:
         k1, k2, k3 = jax.random.split(key, 3)
@@ -135,7 +140,7 @@ def downwash_coupling(
         X = X.at[:, 0, 0].set(x).at[:, 0, 1].set(y)
         return X.at[:, 2, 0].set(hover * (1 + 0.2 * X[:, 2, 0]))
 
-    def domain(X: Array) -> Array:
+    def domain(X: Array, params: Any = None) -> Array:
         pos = X[:, 0]
         if approx:  # strong: any order, but F̂_D diverges as δy → 0 inside the box
             d = pos[:, None] - pos[None, :]
@@ -155,14 +160,14 @@ def downwash_coupling(
     acts_on = (2, 4) if torque else (2,)
     reads = (1,) if approx else (1, 3)  # positions, and thrusts T^j of the exact model
     return Coupling(
-        delta,
+        pair=pair,
         structure="strong" if approx else "lower",
         graph=graph,
-        row=row,
         acts_on=acts_on,
         reads={k: reads for k in acts_on},
         domain=domain,
         domain_help=help_text,
         sampler=sampler,
         name=f"downwash({mode}{', torque' if torque else ''})",
+        uses_params=True,
     )

@@ -14,6 +14,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._errors import FlatswarmError
 from .._subsystem import PureFeedbackSystem
@@ -73,41 +74,89 @@ def load_quadrotor_params(path: str | Path | None = None, **overrides: float) ->
     return QuadrotorParams(**flat)
 
 
-def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSystem:
-    """The planar quadrotor as a :class:`PureFeedbackSystem`."""
-    p = params if params is not None else load_quadrotor_params()
-    m, inertia, g = p.mass, p.inertia, p.gravity
+def vehicle_params(
+    params: QuadrotorParams | None = None, n: int | None = None, **per_vehicle: Any
+) -> dict[str, Any]:
+    """Per-vehicle parameters ``{"mass", "inertia", "L"}`` as a pytree for ``Network(params=...)``.
 
-    def f1(x1: Array, x2: Array) -> Array:
+    Args:
+        params: the shared defaults (default: the packaged table).
+        n: number of vehicles; every leaf gets a leading axis of that length.
+        per_vehicle: arrays (n,) overriding some of them, e.g. ``mass=[1.0, 1.2, 0.9]``.
+    """
+    p = params if params is not None else load_quadrotor_params()
+    unknown = sorted(set(per_vehicle) - set(VEHICLE_FIELDS))
+    if unknown:
+        raise FlatswarmError(
+            f"unknown per-vehicle parameter(s): {', '.join(unknown)}; "
+            f"known: {', '.join(VEHICLE_FIELDS)}"
+        )
+    out: dict[str, Any] = {}
+    for name in VEHICLE_FIELDS:
+        if name in per_vehicle:
+            arr = np.asarray(per_vehicle[name], dtype=np.float64)
+            if n is not None and arr.shape != (n,):
+                raise FlatswarmError(
+                    f"per-vehicle parameter {name} must have shape ({n},), got {arr.shape}"
+                )
+            if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+                bad = int(np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))[0])
+                raise FlatswarmError(
+                    f"per-vehicle parameter {name} must be positive and finite (vehicle {bad})"
+                )
+            out[name] = arr
+        else:
+            v = float(getattr(p, name))
+            out[name] = np.float64(v) if n is None else np.full((n,), v)
+    return out
+
+
+#: Parameters that may differ between vehicles (the rest, g and the downwash constants, are shared).
+VEHICLE_FIELDS = ("mass", "inertia", "L")
+
+
+def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSystem:
+    """The planar quadrotor as a :class:`PureFeedbackSystem`.
+
+    Its maps take ``params={"mass", "inertia", "L"}`` (one vehicle's values), so a network may mix
+    vehicles; ``params`` gives the defaults and the shared gravity.
+    """
+    p = params if params is not None else load_quadrotor_params()
+    g = p.gravity
+
+    def f1(x1: Array, x2: Array, params: Any) -> Array:
         return x2
 
-    def f2(x1: Array, x2: Array, x3: Array) -> Array:
-        T, th = x3[0], x3[1]
+    def f2(x1: Array, x2: Array, x3: Array, params: Any) -> Array:
+        T, th, m = x3[0], x3[1], params["mass"]
         return jnp.stack([-T * jnp.sin(th) / m, T * jnp.cos(th) / m - g])
 
-    def f3(x1: Array, x2: Array, x3: Array, x4: Array) -> Array:
+    def f3(x1: Array, x2: Array, x3: Array, x4: Array, params: Any) -> Array:
         return x4
 
-    def f4(x1: Array, x2: Array, x3: Array, x4: Array, u: Array) -> Array:
-        return jnp.stack([u[0], u[1] / inertia])
+    def f4(x1: Array, x2: Array, x3: Array, x4: Array, u: Array, params: Any) -> Array:
+        return jnp.stack([u[0], u[1] / params["inertia"]])
 
-    def h1(x1: Array, w: Array) -> Array:
+    def h1(x1: Array, w: Array, params: Any) -> Array:
         return w
 
-    def h2(x1: Array, x2: Array, w: Array) -> Array:
+    def h2(x1: Array, x2: Array, w: Array, params: Any) -> Array:
         fx, fy = w[0], w[1] + g
-        return jnp.stack([m * jnp.sqrt(fx**2 + fy**2), jnp.arctan2(-fx, fy)])
+        return jnp.stack([params["mass"] * jnp.sqrt(fx**2 + fy**2), jnp.arctan2(-fx, fy)])
 
-    def h3(x1: Array, x2: Array, x3: Array, w: Array) -> Array:
+    def h3(x1: Array, x2: Array, x3: Array, w: Array, params: Any) -> Array:
         return w
 
-    def h4(x1: Array, x2: Array, x3: Array, x4: Array, w: Array) -> Array:
-        return jnp.stack([w[0], inertia * w[1]])
+    def h4(x1: Array, x2: Array, x3: Array, x4: Array, w: Array, params: Any) -> Array:
+        return jnp.stack([w[0], params["inertia"] * w[1]])
+
+    hover = p.mass * g
 
     def sampler(key: Array) -> tuple[Array, Array]:
-        # Near hover, T > 0: where h_2 (which picks the positive-thrust branch) is the inverse.
+        # Near hover, T > 0 and |θ| < π/2: where h_2 (which picks the positive-thrust branch) is
+        # the inverse.
         x = 0.3 * jax.random.normal(key, (4, 2), dtype=jnp.float64)
-        x = x.at[2, 0].set(m * g * (1.0 + 0.2 * jnp.tanh(x[2, 0])))
+        x = x.at[2, 0].set(hover * (1.0 + 0.2 * jnp.tanh(x[2, 0])))
         return x, 0.3 * jax.random.normal(jax.random.split(key)[0], (2,), dtype=jnp.float64)
 
     return PureFeedbackSystem(
@@ -116,6 +165,8 @@ def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSyste
         dynamics=(f1, f2, f3, f4),
         inverses=(h1, h2, h3, h4),
         name="planar_quadrotor",
-        params=p,
+        params=vehicle_params(p),
         sampler=sampler,
+        region=lambda x, u, params: x[2, 0] > 0,
+        region_help="thrust T > 0 (the flat map is singular at T = 0, and h_2 takes T = m‖a+g‖)",
     )

@@ -1,0 +1,34 @@
+"""Controllers and measurements: Algorithm 1 and the ways a controller obtains its flat state."""
+
+from ._controller import (
+    AbstractController,
+    AgentView,
+    ControllerState,
+    FlatnessController,
+    ReferenceValue,
+)
+from ._gain import LQRWeights, as_gain, brunovsky, flat_lqr_gain
+from ._measurement import (
+    AbstractMeasurement,
+    AccelerometerObserver,
+    ModelBased,
+    Observation,
+    ObserverState,
+)
+
+__all__ = [
+    "AbstractController",
+    "AbstractMeasurement",
+    "AccelerometerObserver",
+    "AgentView",
+    "ControllerState",
+    "FlatnessController",
+    "LQRWeights",
+    "ModelBased",
+    "Observation",
+    "ObserverState",
+    "ReferenceValue",
+    "as_gain",
+    "brunovsky",
+    "flat_lqr_gain",
+]

@@ -1,0 +1,268 @@
+"""Algorithm 1 as an object: linear feedback in flat space, then Ψ from the information set.
+
+A controller is a pure object with explicit state, in the manner of diffrax's solvers:
+``init(obs, dt) -> state`` and ``step(state, t, obs, reference) -> (U, state, info)``. The whole
+network's step is what the simulator scans; the per-agent pieces (:meth:`agent_virtual_input`,
+:meth:`agent_input`, :meth:`agent_flat_state`) are pure functions of one agent's local view, in
+fixed-capacity padded arrays, that a vehicle's own process calls and that the tests compare with
+the network's rows.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import _graph
+from .._errors import FlatswarmError, ShapeError, StructureError
+from .._network import Network
+from .._types import Array, FlatState, JointInput, VirtualInput
+from ._gain import as_gain
+from ._measurement import AbstractMeasurement, ModelBased, Observation
+
+#: Reference of the flat outputs at one instant: (Z_ref (N, r, m), V_ref (N, m)).
+ReferenceValue = tuple[FlatState, VirtualInput]
+
+
+class ControllerState(NamedTuple):
+    """Explicit state of a :class:`FlatnessController`.
+
+    Attributes:
+        measurement: the measurement's own state (an observer's estimates, or None).
+        dt: the control period [s].
+    """
+
+    measurement: Any
+    dt: Array
+
+
+class AgentView(NamedTuple):
+    """What one agent holds at one instant: its own data and that of its communication set.
+
+    K is a fixed capacity, so a change of membership never recompiles.
+
+    Attributes:
+        agent: the agent's own index i, () int.
+        ids: (K,) int, global indices of the members; the agent itself must be among them.
+        mask: (K,) bool, True for real members, False for padding.
+        z: (K, r, m), the members' flat states (or physical states, for
+            :meth:`FlatnessController.agent_flat_state`).
+        v: (K, m), the members' virtual inputs (unused by ``agent_flat_state``).
+    """
+
+    agent: Array
+    ids: Array
+    mask: Array
+    z: Array
+    v: Array
+
+
+class AbstractController(ABC):
+    """Interface of a network controller, interchangeable in the simulator and in a vehicle."""
+
+    @property
+    @abstractmethod
+    def truth_orders(self) -> int:
+        """How many true flat derivatives the observation must carry (0: none)."""
+
+    @abstractmethod
+    def init(self, obs: Observation, dt: float) -> Any:
+        """Initial controller state."""
+
+    @abstractmethod
+    def step(
+        self, state: Any, t: Array, obs: Observation, reference: ReferenceValue
+    ) -> tuple[JointInput, Any, dict[str, Array]]:
+        """(U (N, m), new state, info) at time t."""
+
+    def communication_graph(self, obs: Observation) -> Array | None:
+        """Graph (N, N) whose information sets define who talks to whom; None if nobody does."""
+        return None
+
+    def comm_sizes(self, graphs: np.ndarray) -> np.ndarray:
+        """Size of each agent's communication set at each step, (K, N), from recorded graphs."""
+        return np.zeros(graphs.shape[:2], dtype=np.int64)
+
+
+def _gather(P: Any, idx: Array) -> Any:
+    return None if P is None else jax.tree_util.tree_map(lambda a: a[idx], P)
+
+
+@dataclass(frozen=True)
+class FlatnessController(AbstractController):
+    """Algorithm 1 for any :class:`Network` model, any r, m and coupling.
+
+    Args:
+        model: the controller's model of the network. Exact, Approximate and Nominal are three
+            constructions of it: the plant's own coupling, a cut-off model, or no coupling.
+        gain: None (``control.lqr`` on the Brunovsky chain with Q = 100·I, R = I, the paper's),
+            :class:`LQRWeights`, or a gain matrix K (m, r·m) acting on ``z.reshape(-1)``.
+        measurement: None (:class:`ModelBased`: Z = Λ through this model) or another
+            :class:`AbstractMeasurement`, e.g. :class:`AccelerometerObserver`.
+
+    Attributes:
+        K: the gain (m, r·m) in use.
+    """
+
+    model: Network
+    gain: Any = None
+    measurement: AbstractMeasurement | None = None
+    K: np.ndarray = field(init=False, repr=False, compare=False)
+    _fns: dict[str, Callable[..., Any]] = field(
+        init=False, default_factory=dict, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, Network):
+            raise ShapeError("model must be a flatswarm Network")
+        object.__setattr__(self, "K", as_gain(self.gain, self.model.r, self.model.m))
+        meas = self.measurement if self.measurement is not None else ModelBased()
+        if not isinstance(meas, AbstractMeasurement):
+            raise ShapeError("measurement must be an AbstractMeasurement (ModelBased(), ...)")
+        object.__setattr__(self, "measurement", meas)
+        f2s, s2f, _ = self.model.maps()
+        self._fns["f2s"] = f2s
+        self._fns["s2f"] = s2f
+
+    # -- whole network --------------------------------------------------------------------
+    @property
+    def truth_orders(self) -> int:
+        """True flat derivatives the measurement needs from the plant."""
+        assert self.measurement is not None
+        return self.measurement.truth_orders
+
+    @property
+    def meas(self) -> AbstractMeasurement:
+        """The measurement in use."""
+        assert self.measurement is not None
+        return self.measurement
+
+    def flat_map(self, X: Array) -> FlatState:
+        """Λ of this controller's model: X (N, r, m) -> Z (N, r, m)."""
+        return self._fns["s2f"](X, None, self.model.params, None)[0]
+
+    def init(self, obs: Observation, dt: float) -> ControllerState:
+        """Initial state (the measurement's)."""
+        return ControllerState(self.meas.init(obs, self.flat_map, dt), jnp.asarray(dt, float))
+
+    def virtual_inputs(self, Z: FlatState, reference: ReferenceValue) -> VirtualInput:
+        """v^i = v_ref − K (z^i − z_ref) for every agent, (N, m)."""
+        Zr, Vr = reference
+        return jax.vmap(self.agent_virtual_input)(Z, Zr, Vr)
+
+    def inputs(self, Z: FlatState, V: VirtualInput) -> JointInput:
+        """U = Ψ(Z, V) of the model for the whole network, (N, m)."""
+        return self._fns["f2s"](Z, V, self.model.params, None)[1]
+
+    def step(
+        self, state: ControllerState, t: Array, obs: Observation, reference: ReferenceValue
+    ) -> tuple[JointInput, ControllerState, dict[str, Array]]:
+        """One control instant: measure, feed back in flat space, evaluate Ψ."""
+        Z = self.meas.flat_state(state.measurement, obs, self.flat_map)
+        V = self.virtual_inputs(Z, reference)
+        U = self.inputs(Z, V)
+        new = ControllerState(self.meas.update(state.measurement, obs, V, state.dt), state.dt)
+        return U, new, {"Z": Z, "V": V}
+
+    def communication_graph(self, obs: Observation) -> Array | None:
+        """The model's coupling graph at the observed state (None for Nominal)."""
+        cpl = self.model.coupling
+        return None if cpl is None else cpl.adjacency_pure(obs.X, self.model.params)
+
+    def comm_sizes(self, graphs: np.ndarray) -> np.ndarray:
+        """|S^i_{r+1} \\ {i}| at each recorded step from the model graphs (K, N, N) -> (K, N)."""
+        cpl = self.model.coupling
+        if cpl is None:
+            return np.zeros(graphs.shape[:2], dtype=np.int64)
+        r = self.model.r
+        reads = cpl.read_map(r)
+        out = np.empty(graphs.shape[:2], dtype=np.int64)
+        for k, A in enumerate(graphs):
+            S = _graph.information_sets(np.asarray(A), r, reads, cpl.structure)[-1]
+            out[k] = S.sum(axis=1) - 1
+        return out
+
+    # -- one agent ------------------------------------------------------------------------
+    def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:
+        """One agent's v = v_ref − K (z − z_ref). z, z_ref: (r, m); v_ref: (m,) -> (m,)."""
+        return v_ref - jnp.asarray(self.K) @ (z - z_ref).reshape(-1)
+
+    def _local(self, view: AgentView) -> tuple[Array, Array, Array, Array, Any, Array]:
+        cpl = self.model.coupling
+        if cpl is not None and not cpl.is_pairwise:
+            raise StructureError(
+                f"per-agent evaluation needs a pairwise coupling (Coupling(pair=...)), so that a "
+                f"vehicle can sum the effects of its own neighbours; '{cpl.name}' is dense"
+            )
+        ids = jnp.asarray(view.ids)
+        mask = jnp.asarray(view.mask, bool)
+        own = jnp.asarray(view.agent)
+        big = jnp.iinfo(ids.dtype).max
+        # Members in the global (acyclic) order, padding last; padding carries the agent's own
+        # data, which is valid for the subsystem, and is masked out of every coupling sum.
+        order = jnp.argsort(jnp.where(mask, ids, big))
+        ids, mask = ids[order], mask[order]
+        slot = jnp.argmax(mask & (ids == own))
+        z = jnp.asarray(view.z)[order]
+        v = jnp.asarray(view.v)[order]
+        z = jnp.where(mask[:, None, None], z, z[slot])
+        v = jnp.where(mask[:, None], v, v[slot])
+        P = _gather(self.model.params, jnp.where(mask, ids, own))
+        return z, v, mask, slot, P, ids
+
+    def agent_input(self, view: AgentView) -> Array:
+        """u^i = Ψ^i from the members' (z^j, v^j) alone, (m,).
+
+        Exact whenever the members include the information set S^i_{r+1} (ancestors for a
+        lower-triangular model, in-neighbours for the cut-off model). Pure; jit it once
+        (:meth:`jitted_agent_input`) and call it with any membership of the same capacity.
+        """
+        z, v, mask, slot, P, _ = self._local(view)
+        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None)
+        return U[slot]
+
+    def agent_flat_state(self, view: AgentView) -> Array:
+        """z^i = Λ^i of the model from the members' physical states ``view.z`` alone, (r, m).
+
+        The model-based measurement of one vehicle: the members must include every subsystem
+        that Λ^i reads (e.g. its ancestors under exact downwash).
+        """
+        x, _, mask, slot, P, _ = self._local(view._replace(v=jnp.zeros(view.z.shape[::2])))
+        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None)
+        return Z[slot]
+
+    def jitted_agent_input(self) -> Callable[[AgentView], Array]:
+        """:meth:`agent_input`, compiled once per capacity K (kept on this controller)."""
+        if "agent_input" not in self._fns:
+            self._fns["agent_input"] = jax.jit(self.agent_input)
+        return self._fns["agent_input"]
+
+    def view(
+        self, i: int, members: list[int] | np.ndarray, Z: Array, V: Array, capacity: int
+    ) -> AgentView:
+        """Agent i's padded view of (Z, V) for the given members (numpy helper, outside jit)."""
+        members = [int(j) for j in members]
+        if i not in members:
+            members = [i, *members]
+        if len(members) > capacity:
+            raise FlatswarmError(
+                f"agent {i} has {len(members)} members but the capacity is {capacity}; "
+                f"use a capacity of at least {len(members)}"
+            )
+        pad = capacity - len(members)
+        ids = np.array(members + [i] * pad, dtype=np.int32)
+        mask = np.array([True] * len(members) + [False] * pad)
+        Zn, Vn = np.asarray(Z), np.asarray(V)
+        return AgentView(
+            agent=jnp.asarray(i, jnp.int32),
+            ids=jnp.asarray(ids),
+            mask=jnp.asarray(mask),
+            z=jnp.asarray(Zn[ids]),
+            v=jnp.asarray(Vn[ids]),
+        )
