@@ -10,6 +10,9 @@ import pytest
 import flatswarm as fs
 from flatswarm.systems import downwash_coupling, planar_quadrotor
 
+# As diffrax's tests do: an implicit broadcast between arrays of different rank is a bug here.
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
 
 @pytest.fixture(scope="session")
 def quad() -> fs.PureFeedbackSystem:

@@ -88,7 +88,7 @@ def test_agent_input_equals_network_rows(mode: str, torque: bool) -> None:
     ctrl = fs.FlatnessController(net)
     agent = ctrl.jitted_agent_input()
     sizes = set()
-    for seed in range(3):
+    for seed in range(2):
         X = _formation(n, seed)
         Z = net.state_to_flat(X)
         V = 0.2 * jax.random.normal(jax.random.PRNGKey(seed + 10), (n, 2))

@@ -10,6 +10,7 @@ import pytest
 EXAMPLES = sorted((Path(__file__).parent.parent / "examples").glob("*.py"))
 
 
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_example_runs(path: Path) -> None:
     spec = importlib.util.spec_from_file_location(path.stem, path)
@@ -20,5 +21,5 @@ def test_example_runs(path: Path) -> None:
     assert isinstance(out, dict) and out
     if "roundtrip_error" in out:
         assert out["roundtrip_error"] < 1e-9
-    if "exact" in out:  # the crossing: modelling the coupling must pay off
+    if "exact" in out:  # modelling the coupling must pay off, on the crossing and on your own
         assert out["exact"] < out["approximate"] < out["nominal"]

@@ -158,9 +158,11 @@ class _FakeResult:
         return {"e_pos": self.e_pos, "e_max": self.e_max, "scenario": self.scenario.to_dict()}
 
 
-def _fake_simulate(sc: Scenario) -> _FakeResult:
+def _fake_simulate(sc: Scenario, progress: Any = None) -> _FakeResult:
     """Stands in for the simulator: whatever reaches it must be a valid, bounded scenario."""
     assert isinstance(sc, Scenario)
+    if progress is not None:  # a long run reports progress; the stand-in says it is done
+        progress(sc.steps, sc.steps)
     est = sc.estimate()
     assert est.steps <= 10**7 and est.memory_bytes <= 8 * 2**30
     assert abs(est.steps * sc.dt - sc.duration) <= 1e-9 * sc.duration

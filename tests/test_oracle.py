@@ -44,8 +44,8 @@ def oracle(Z: np.ndarray, V: np.ndarray, torque: bool) -> tuple[np.ndarray, np.n
             # q packs [p^i, p^j..., T^j...]
             n = len(above)
             pi, pj, Tj = q[:2], q[2 : 2 + 2 * n].reshape(n, 2), q[2 + 2 * n :]
-            F = jnp.sum(downwash_force(pj - pi, Tj, p)) if n else 0.0
-            tau = jnp.sum(downwash_torque(pj - pi, Tj, p)) if n else 0.0
+            F = jnp.sum(downwash_force(pj - pi[None], Tj, p)) if n else 0.0
+            tau = jnp.sum(downwash_torque(pj - pi[None], Tj, p)) if n else 0.0
             return jnp.stack([jnp.asarray(F) / m, jnp.asarray(tau)])
 
         q = [np.concatenate([a[i], a[above].ravel(), T[above, o]]) for o, a in

@@ -26,8 +26,6 @@ def test_table_meets_acceptance(results: tuple[Path, dict]) -> None:
     assert abs(t["nominal"]["e_pos"] / 0.0572 - 1) <= 0.15
     assert t["exact"]["e_pos"] <= 2e-4
     assert t["approximate"]["e_pos"] <= 0.5 * t["nominal"]["e_pos"]
-    for name, paper in PAPER_TABLE.items():
-        assert t[name]["paper"] == paper
     # The sensor reading rejects most of the quasi-constant downwash (NOTES.md item 6).
     assert t["nominal"]["sensor_e_pos"] < 0.2 * t["nominal"]["e_pos"]
     assert all(res["acceptance"].values())
@@ -74,5 +72,29 @@ def test_comm_sets_every_vehicle_every_step(results: tuple[Path, dict]) -> None:
     assert len(comm["exact"]) == 500 and all(len(row) == 4 for row in comm["exact"])
     assert comm["exact"][0] == [0, 1, 2, 3]
     assert max(max(row) for row in comm["nominal"]) == 0
-    mean = sum(map(sum, comm["approximate"])) / (500 * 4)
-    assert mean == res["paper_table"]["approximate"]["mean_comm_set"]
+    # Vehicles 2 and 3 trail their group mates 2 m below, inside the 2.5 m box, all the time.
+    assert all(row[2] >= 1 and row[3] >= 1 for row in comm["approximate"])
+    assert all(row[0] == 0 for row in comm["approximate"])  # nobody above vehicle 0
+
+
+#: The N = 4 table and the N = 10 sweep medians as this project first reproduced them (before the
+#: control core was rewritten); the issue requires them unchanged to 1e-9 relative.
+GOLDEN_TABLE = {
+    "nominal": (0.05770858880948419, 0.0021989987034073525),
+    "approximate": (0.02402377910842696, 0.009949111702692016),
+    "exact": (8.236344366227041e-06, 1.8709515884790453e-05),
+}
+GOLDEN_SWEEP = {0.5: 0.11977391654824326, 1.5: 0.08223220591758762, 3.0: 0.029707309939928365,
+                5.0: 0.0044138837024836515}  # fmt: skip
+
+
+def test_paper_numbers_unchanged(results: tuple[Path, dict]) -> None:
+    _, res = results
+    for name, (model, sensor) in GOLDEN_TABLE.items():
+        row = res["paper_table"][name]
+        assert row["e_pos"] == pytest.approx(model, rel=1e-9)
+        assert row["sensor_e_pos"] == pytest.approx(sensor, rel=1e-9)
+        assert row["paper"] == PAPER_TABLE[name]
+    medians = {s["cutoff"]: s["e_pos_median"] for s in res["sweep"]}
+    for d, med in GOLDEN_SWEEP.items():
+        assert medians[d] == pytest.approx(med, rel=1e-9)

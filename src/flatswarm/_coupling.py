@@ -278,7 +278,30 @@ class Coupling:
         """The pure function behind :meth:`pattern_points`: (Xs (B, N, r, m), P) -> dep."""
         rows_key = None if rows is None else tuple(int(i) for i in np.asarray(rows))
 
+        def pairwise(X: Array, P: Any) -> Array:
+            # Pair by pair, forward mode: O(rows · N), and a singular self-term (x_j = x_i) that
+            # the sum masks out never reaches the pattern as a NaN.
+            N = X.shape[0]
+            Pn = P if P is not None else jnp.zeros(N)
+            idx = jnp.arange(N) if rows_key is None else jnp.asarray(rows_key)
+
+            def row(i: Array) -> Array:
+                xi, pi = X[i], _take(Pn, i)
+                Jj, Ji = jax.vmap(
+                    lambda xj, pj: jax.jacfwd(lambda a, b: self._pair(a, b, pj, pi), (0, 1))(xj, xi)
+                )(X, Pn)  # (N, r, m, r, m) each
+                other = jnp.arange(N) != i
+                dj = jnp.where(other[:, None, None], jnp.any(Jj != 0, axis=(2, 4)), False)
+                di = jnp.any(jnp.where(other[:, None, None, None, None], Ji != 0, False), axis=0)
+                di = jnp.any(di, axis=(1, 3))  # (r, r): Δ^i_k on x^i_s
+                dep = jnp.transpose(dj, (1, 0, 2))  # (r, N, r)
+                return dep | (jnp.arange(N) == i)[None, :, None] & di[:, None, :]
+
+            return jax.vmap(row)(idx)
+
         def one(X: Array, P: Any) -> Array:
+            if self.pair is not None:
+                return pairwise(X, P)
             if rows_key is None:
                 jac = jax.jacfwd(lambda Y: self.eval(Y, P))(X)  # (N, r, m, N, r, m)
             else:
@@ -339,10 +362,11 @@ class Coupling:
             else:
                 allowed = s <= k or (s == k + 1 and j < i)
             if bad_order:
+                whose = "its own" if j == i else f"subsystem j={j}'s"
                 raise StructureError(
-                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) is nonzero-"
-                    f"dependent on subsystem j={j}, substate order {s + 1}, but acts_on="
-                    f"{self.acts_on} excludes order {k + 1}"
+                    f"{self.name}: Δ^{i}_{k + 1} (subsystem i={i}, order k={k + 1}) depends on "
+                    f"{whose} substate order {s + 1}, but acts_on={self.acts_on} excludes order "
+                    f"{k + 1}"
                 )
             if not allowed:
                 rule = (

@@ -273,22 +273,25 @@ class Network:
             ) from None
 
     def _name_jet_culprit(self, cpl: Coupling | None, P: Any) -> None:
-        sub, r, m = self.subsystem, self.r, self.m
-        p0 = _slice(P, 0)
+        """Probe each map alone, vmapped over two subsystems as the flat map runs it."""
+        sub, r = self.subsystem, self.r
+        p2 = _slice(P, jnp.asarray([0, 0]))
         x, u = sub.sample(jax.random.PRNGKey(self.seed))
-        blocks = [x[k] for k in range(r)] + [u]
+        blocks = [jnp.stack([x[k], x[k]]) for k in range(r)] + [jnp.stack([u, u])]
+        axes = None if p2 is None else 0
+
+        def batched(fn: Callable[..., Array]) -> Callable[..., Array]:
+            return lambda *b: jax.vmap(
+                lambda p, *bb: fn(*bb, params=p), in_axes=(axes, *[0] * len(b))
+            )(p2, *b)
+
         for k in range(1, r + 1):
-            _jetcompat.probe(
-                lambda *b, k=k: sub.f(k, *b, params=p0),
-                tuple(blocks[: k + 1]),
-                label=f"f̄_{k} of subsystem '{sub.name}' (order k={k})",
-            )
-            w = sub.f(k, *blocks[: k + 1], params=p0)
-            _jetcompat.probe(
-                lambda *b, k=k: sub.h(k, *b, params=p0),
-                (*blocks[:k], w),
-                label=f"h_{k} of subsystem '{sub.name}' (order k={k})",
-            )
+            f_k = batched(lambda *b, params, k=k: sub.f(k, *b, params=params))
+            label = f"of subsystem '{sub.name}' (order k={k})"
+            _jetcompat.probe(f_k, tuple(blocks[: k + 1]), label=f"f̄_{k} {label}")
+            w = f_k(*blocks[: k + 1])
+            h_k = batched(lambda *b, params, k=k: sub.h(k, *b, params=params))
+            _jetcompat.probe(h_k, (*blocks[:k], w), label=f"h_{k} {label}")
         if cpl is not None:
             X0 = self._probe_states(jax.random.PRNGKey(self.seed), cpl)[0]
             for k in cpl.orders(r):
@@ -303,7 +306,6 @@ class Network:
                         (X0,),
                         label=f"row Δ^i_{k} of coupling '{cpl.name}' (order k={k})",
                     )
-        del m
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -463,7 +465,8 @@ class Network:
     def _raise_guard(self, i: int, k: int, detail: str) -> None:
         cpl = self.coupling
         structure = (
-            f"; or {cpl.name} depends on more than its structure says (structure="
+            f"; or, if h_{k} is right here, {cpl.name} depends on more than its structure says ("
+            f"structure="
             f"'{cpl.structure}', acts_on={cpl.acts_on}, reads={dict(cpl.reads or {})}"
             f"{', inferred from probes' if self.inferred else ''})"
             if cpl is not None

@@ -240,6 +240,10 @@ _SIM_FIELDS = {
 }
 
 
+#: Estimated run time [s] above which ``simulate`` shows a progress bar on stderr.
+PROGRESS_AFTER_S = 10.0
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .experiments import Scenario, simulate
 
@@ -252,10 +256,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         sc = Scenario.from_toml(args.scenario, **given)
     else:
         sc = Scenario(**given)
+    progress = None
+    if sc.estimate().seconds > PROGRESS_AFTER_S:  # a long run reports its progress on stderr
+        from tqdm import tqdm
+
+        bar = tqdm(total=sc.steps, desc="simulate", unit="step", file=sys.stderr)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # the run's checks report instead
-            res = simulate(sc)
+            res = simulate(sc) if progress is None else simulate(sc, progress=progress)
+        if progress is not None:
+            bar.close()
     except FlatswarmError as exc:  # valid input, but the run left the model's domain
         if args.json:
             _out(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))

@@ -135,7 +135,7 @@ class FlatnessController(AbstractController):
     def truth_orders(self) -> int:
         """True flat derivatives the measurement needs from the plant."""
         assert self.measurement is not None
-        return self.measurement.truth_orders
+        return self.measurement.truth_orders(self.model.r)
 
     @property
     def meas(self) -> AbstractMeasurement:
@@ -148,7 +148,10 @@ class FlatnessController(AbstractController):
         return self._fns["s2f"](X, None, self.model.params, None)[0]
 
     def init(self, obs: Observation, dt: float) -> ControllerState:
-        """Initial state (the measurement's)."""
+        """Initial state (the measurement's); checks the measurement fits this model and dt."""
+        check = getattr(self.meas, "check", None)
+        if check is not None:
+            check(self.model.r, float(dt))
         return ControllerState(self.meas.init(obs, self.flat_map, dt), jnp.asarray(dt, float))
 
     def virtual_inputs(self, Z: FlatState, reference: ReferenceValue) -> VirtualInput:

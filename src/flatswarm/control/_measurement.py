@@ -45,8 +45,9 @@ class ObserverState(NamedTuple):
 class AbstractMeasurement(ABC):
     """Turns an :class:`Observation` into the flat state Z (N, r, m) a controller feeds back."""
 
-    #: Number of true flat derivatives (y, ẏ, …) this measurement needs from the sensors.
-    truth_orders: int = 0
+    def truth_orders(self, r: int) -> int:
+        """How many true flat derivatives (y, ẏ, …) it needs, for relative degree r."""
+        return 0
 
     @abstractmethod
     def init(self, obs: Observation, flat_map: FlatMapOfModel, dt: float) -> Any:
@@ -73,8 +74,6 @@ class ModelBased(AbstractMeasurement):
     acceleration is f̄₂(T, θ), blind to the coupling it does not model.
     """
 
-    truth_orders: int = 0
-
     def init(self, obs: Observation, flat_map: FlatMapOfModel, dt: float) -> None:
         return None
 
@@ -92,28 +91,30 @@ class AccelerometerObserver(AbstractMeasurement):
     The observer runs on the chain ŷ^(q−1) → … → ŷ^(r−1) → V with all poles at −``bandwidth``
     (gains from (s + ω)^n, n = r − q + 1), driven by the commanded V and the innovation
     y^(q−1) − ŷ^(q−1), discretized by explicit Euler at the control period. For the planar
-    quadrotor (r = 4) the default q = 3 measures position, velocity and acceleration and estimates
-    the jerk with a double pole: the paper's "state observer" (NOTES.md item 6b).
+    quadrotor (r = 4) the default q = r − 1 = 3 measures position, velocity and acceleration and
+    estimates the jerk with a double pole: the paper's "state observer" (NOTES.md item 6b).
 
     Args:
         bandwidth: ω [rad/s] > 0; explicit Euler needs ω·dt ≤ 1.
-        measured: q ≥ 1, the number of measured flat derivatives.
+        measured: q ≥ 1, the number of measured flat derivatives. None (default): r − 1, all
+            but the top one, which the observer estimates (y^(r-1): the jerk for r = 4); q = r
+            measures everything and leaves the observer nothing to do.
     """
 
     bandwidth: float = 20.0
-    measured: int = 3
+    measured: int | None = None
 
     def __post_init__(self) -> None:
         b = self.bandwidth
         if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) or b <= 0:
             raise FlatswarmError(f"observer bandwidth must be a positive number, got {b!r}")
         q = self.measured
-        if isinstance(q, bool) or not isinstance(q, int) or q < 1:
+        if q is not None and (isinstance(q, bool) or not isinstance(q, int) or q < 1):
             raise FlatswarmError(f"observer 'measured' must be an integer >= 1, got {q!r}")
 
-    @property
-    def truth_orders(self) -> int:  # type: ignore[override]
-        return self.measured
+    def truth_orders(self, r: int) -> int:
+        """q: the measured flat derivatives for relative degree r."""
+        return max(1, r - 1) if self.measured is None else self.measured
 
     def gains(self, n: int) -> tuple[float, ...]:
         """L_j = C(n, j+1) ω^(j+1), j = 0..n−1: the characteristic polynomial (s + ω)^n."""
@@ -122,10 +123,10 @@ class AccelerometerObserver(AbstractMeasurement):
 
     def check(self, r: int, dt: float) -> None:
         """Raise if this observer cannot run on a chain of r orders at period dt."""
-        if self.measured > r:
+        if self.truth_orders(r) > r:
             raise FlatswarmError(
-                f"observer measures {self.measured} flat derivatives, but the flat state has "
-                f"only r = {r}"
+                f"observer measures {self.truth_orders(r)} flat derivatives, but the flat state "
+                f"has only r = {r}"
             )
         if self.bandwidth * dt > 1.0:
             raise FlatswarmError(
@@ -138,7 +139,7 @@ class AccelerometerObserver(AbstractMeasurement):
         r = flat_map_r(obs.X)
         self.check(r, dt)
         top = obs.truth[:, -1]
-        n = r - self.measured + 1
+        n = r - self.truth_orders(r) + 1
         xi = jnp.concatenate([top[:, None], jnp.zeros((top.shape[0], n - 1, top.shape[1]))], 1)
         return ObserverState(xi)
 

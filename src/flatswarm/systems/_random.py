@@ -113,9 +113,9 @@ def random_coupling(
             low = X[:, : k + 1].reshape(X.shape[0], -1)
             low_i = onehot @ low
             term = scale * jnp.tanh(low_i @ W[k])
-            term = term + scale * (A @ onehot) @ jnp.tanh(low @ Wa[k] + low_i @ Wb[k])
+            term = term + scale * (A @ onehot) @ jnp.tanh(low @ Wa[k] + (low_i @ Wb[k])[None, :])
             if same_order and k + 1 < r:
-                pair2 = jnp.tanh(X[:, k + 1] @ Wc[k] + low_i @ We[k])
+                pair2 = jnp.tanh(X[:, k + 1] @ Wc[k] + (low_i @ We[k])[None, :])
                 term = term + scale * (lower_mask @ onehot) @ pair2
             out.append(term)
         return jnp.stack(out)

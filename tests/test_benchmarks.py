@@ -1,0 +1,31 @@
+"""Every benchmark runs in its ``--quick`` form (a smoke test: speed is measured by the scripts)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).parent.parent / "benchmarks"
+CASES = {
+    "bench_flatmap.py": ["--quick"],
+    "bench_simulation.py": ["--quick", "--skip-reproduce"],
+    "bench_network.py": ["--quick"],
+}
+
+
+def test_every_benchmark_has_a_case() -> None:
+    assert {p.name for p in BENCH.glob("bench_*.py")} == set(CASES)
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_benchmark_quick(name: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / name), *CASES[name]],
+        capture_output=True, text=True, check=False, cwd=BENCH, timeout=590,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "==" in proc.stdout  # printed its tables
