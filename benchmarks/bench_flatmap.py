@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes, for smoke tests")
     args = ap.parse_args(argv)
-    sizes = (4, 16) if args.quick else (4, 16, 64)
+    sizes = (4,) if args.quick else (4, 16, 64)
     print("== compile time of flat_to_state (dense random lower-triangular, planar quadrotors)")
     for n in sizes:
         print(f"  N={n:3d}: {compile_time(n):6.2f} s   (target for N=64: < 10 s)")
@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> None:
         "downwash approximate": downwash_coupling(mode="approximate"),
         "uncoupled": None,
     }
+    if args.quick:  # a smoke test: one coupled and one uncoupled case
+        cases = {k: cases[k] for k in ("downwash exact", "uncoupled")}
     base = None
     for name, cpl in cases.items():
         net = fs.Network(sub, n=4, coupling=cpl, validate=False)

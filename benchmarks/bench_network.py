@@ -49,7 +49,16 @@ def fresh_construction(n: int, torque: bool, repeat: int) -> tuple[float, float,
     return imp, first, second
 
 
-def guard_cost(n: int, repeat: int) -> None:
+def in_process_construction(n: int) -> None:
+    """Construction in this (warm) process: the cost a second network pays."""
+    import time
+
+    t0 = time.perf_counter()
+    fs.Network(planar_quadrotor(), n=n, coupling=downwash_coupling())
+    print(f"  N={n:3d} in this process (warm): {time.perf_counter() - t0:5.2f} s")
+
+
+def guard_cost(n: int, repeat: int, number: int = 20) -> None:
     cpl = downwash_coupling(torque=True)
     guarded = fs.Network(planar_quadrotor(), n=n, coupling=cpl)
     bare = fs.Network(planar_quadrotor(), n=n, coupling=cpl, validate=False, guard=False)
@@ -68,7 +77,7 @@ def guard_cost(n: int, repeat: int) -> None:
             guarded.pure_flat_to_state(Z, V)
         ),
     }
-    times = {k: median_seconds(f, number=20, repeat=repeat) for k, f in rows.items()}
+    times = {k: median_seconds(f, number=number, repeat=repeat) for k, f in rows.items()}
     print(f"== checked maps, N = {n} quadrotors, exact downwash with torque (median per call)")
     for k, t in times.items():
         print(f"  {k:32s} {t * 1e6:9.1f} µs")
@@ -81,15 +90,17 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="one repeat, small sizes")
     args = ap.parse_args(argv)
-    repeat = 1 if args.quick else 3
+    if args.quick:  # a smoke test of both parts, without fresh processes
+        print("== Network construction (quick: warm process only)")
+        in_process_construction(4)
+        guard_cost(4, 1, number=3)
+        return
     print("== Network construction in a fresh process (median of repeats; target ≤ 5 s)")
-    for n, torque in (
-        ((4, False), (4, True)) if args.quick else ((4, False), (4, True), (10, False))
-    ):
-        imp, first, second = fresh_construction(n, torque, repeat)
+    for n, torque in ((4, False), (4, True), (10, False)):
+        imp, first, second = fresh_construction(n, torque, 3)
         print(f"  N={n:3d} torque={torque!s:5s}: import {imp:5.2f} s, "
               f"first Network {first:5.2f} s, second {second:5.2f} s")  # fmt: skip
-    guard_cost(4, 3 if args.quick else 7)
+    guard_cost(4, 7)
 
 
 if __name__ == "__main__":

@@ -141,3 +141,50 @@ def test_controller_step_is_algorithm_one() -> None:
     np.testing.assert_allclose(np.asarray(info["V"]), np.asarray(V), atol=1e-12)
     np.testing.assert_allclose(np.asarray(U), np.asarray(net.flat_to_state(Z, V)[1]), atol=1e-10)
     assert math.isclose(float(ctrl.comm_sizes(np.asarray(net.graph(X))[None]).max()), n - 1)
+
+
+def test_model_based_measurement_through_another_model() -> None:
+    """A Nominal controller that measures through the exact model sees the downwash."""
+    n = 3
+    exact = fs.Network(planar_quadrotor(), n=n, coupling=downwash_coupling())
+    nominal = fs.Network(planar_quadrotor(), n=n)
+    X = _formation(n, 2)
+    obs = Observation(X)
+    own = fs.FlatnessController(nominal)
+    seen = fs.FlatnessController(nominal, measurement=fs.ModelBased(exact))
+    ref = (exact.state_to_flat(X), jnp.zeros((n, 2)))
+    _, _, a = own.step(own.init(obs, 0.01), jnp.asarray(0.0), obs, ref)
+    _, _, b = seen.step(seen.init(obs, 0.01), jnp.asarray(0.0), obs, ref)
+    np.testing.assert_allclose(np.asarray(b["Z"]), np.asarray(ref[0]), atol=1e-12)
+    assert np.abs(np.asarray(a["Z"]) - np.asarray(ref[0])).max() > 1e-4  # blind to downwash
+
+
+def test_api_mistakes_get_one_clear_error() -> None:
+    """Mistakes a new user made on a fresh clone, each now a one-line FlatswarmError."""
+    quad = planar_quadrotor()
+    with pytest.raises(fs.ShapeError, match=r"f̄_2\) reads params\['mass'\], which the param"):
+        fs.Network(quad, n=2, params={"inertia": np.ones(2), "L": np.ones(2)})
+    net4 = fs.Network(quad, n=4)
+    net3 = fs.Network(quad, n=3)
+    ctrl = fs.FlatnessController(net3)
+    Z = jnp.zeros((3, 4, 2))
+
+    def ref(t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return jnp.zeros((4, 4, 2)), jnp.zeros((4, 2))
+
+    with pytest.raises(fs.ShapeError, match=r"controller's model has state shape .* \(3, 4, 2\)"):
+        fs.simulate(net4, ctrl, jnp.zeros((4, 4, 2)), ref, t1=0.1, dt=0.01)
+    with pytest.raises(
+        fs.ShapeError, match=r"must return \(Z_ref .* got \(\(3, 4, 2\), \(3, 2\)\)"
+    ):
+        fs.simulate(net4, fs.FlatnessController(net4), jnp.zeros((4, 4, 2)),
+                    lambda t: (Z, jnp.zeros((3, 2))), t1=0.1, dt=0.01)  # fmt: skip
+    with pytest.raises(fs.ShapeError, match=r"members of agent 1 must be indices in 0..2, got 7"):
+        ctrl.view(1, [0, 1, 7], Z, jnp.zeros((3, 2)), capacity=3)
+    with pytest.raises(fs.ShapeError, match=r"agent i must be an index in 0..2, got 9"):
+        ctrl.view(9, [0], Z, jnp.zeros((3, 2)), capacity=3)
+    with pytest.raises(fs.ShapeError, match=r"Z must have shape \(N, r, m\) = \(3, 4, 2\)"):
+        ctrl.view(1, [0, 1], jnp.zeros((3, 3)), jnp.zeros((3, 2)), capacity=3)
+    flat = fs.Coupling(pair=lambda xj, xi: jnp.zeros(8), structure="strong", name="flat")
+    with pytest.raises(fs.ShapeError, match=r"flat: pair\(x_j, x_i\) must return shape \(r, m\)"):
+        fs.Network(quad, n=2, coupling=flat)

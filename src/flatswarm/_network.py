@@ -232,9 +232,25 @@ class Network:
 
     def _check_coupling_shape(self, cpl: Coupling, P: Any) -> None:
         X = jax.ShapeDtypeStruct(self.state_shape, jnp.float64)
+        if cpl.is_pairwise:
+            x = jax.ShapeDtypeStruct((self.r, self.m), jnp.float64)
+            p0 = _slice(P, 0)
+            try:
+                out = jax.eval_shape(lambda a, b: cpl._pair(a, b, p0, p0), x, x)
+            except (TypeError, ValueError, IndexError, KeyError) as exc:
+                msg = " ".join(str(exc).split())[:200]
+                raise ShapeError(
+                    f"{cpl.name}: pair(x_j, x_i) fails on x of shape (r, m) = {(self.r, self.m)}"
+                    f": {type(exc).__name__}: {msg}"
+                ) from None
+            if getattr(out, "shape", None) != (self.r, self.m):
+                raise ShapeError(
+                    f"{cpl.name}: pair(x_j, x_i) must return shape (r, m) = {(self.r, self.m)}, "
+                    f"got {getattr(out, 'shape', type(out).__name__)}"
+                )
         try:
             out = jax.eval_shape(lambda X: cpl.eval(X, P), X)
-        except (TypeError, ValueError, IndexError) as exc:
+        except (TypeError, ValueError, IndexError, KeyError) as exc:
             msg = " ".join(str(exc).split())[:200]
             raise ShapeError(
                 f"{cpl.name}: delta(X) fails on X of shape (N, r, m) = {self.state_shape}: "

@@ -126,7 +126,20 @@ def simulate(
             f"GiB (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB); record less (Record(states=False, "
             "comm=False)) or run fewer steps"
         )
-    ref_shapes = jax.eval_shape(reference, jnp.asarray(0.0))
+    model = getattr(controller, "model", None)
+    if isinstance(model, Network) and model.state_shape != plant.state_shape:
+        raise ShapeError(
+            f"the controller's model has state shape (N, r, m) = {model.state_shape}, but the "
+            f"plant has {plant.state_shape}"
+        )
+    try:
+        ref_shapes = jax.eval_shape(reference, jnp.asarray(0.0))
+    except jax.errors.TracerArrayConversionError:
+        raise ShapeError(
+            "reference(t) must be a pure jax function of t (it converted a traced value to "
+            "numpy; use jax.numpy)"
+        ) from None
+    got = jax.tree_util.tree_map(lambda a: tuple(a.shape), ref_shapes)
     if (
         not isinstance(ref_shapes, (tuple, list))
         or len(ref_shapes) != 2
@@ -134,7 +147,8 @@ def simulate(
         or ref_shapes[1].shape != (N, m)
     ):
         raise ShapeError(
-            f"reference(t) must return (Z_ref (N, r, m), V_ref (N, m)) = ({(N, r, m)}, {(N, m)})"
+            f"reference(t) must return (Z_ref (N, r, m), V_ref (N, m)) = ({(N, r, m)}, {(N, m)}),"
+            f" got {got}"
         )
     q = controller.truth_orders
     if q > r:

@@ -172,6 +172,12 @@ class PureFeedbackSystem:
                     out = jax.eval_shape(
                         lambda *b, fn=fn, k=k: fn(k, *b, params=p), *[blk] * n_args
                     )
+                except KeyError as exc:
+                    raise ShapeError(
+                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) reads params[{exc.args[0]!r}]"
+                        f", which the parameters do not have (keys: "
+                        f"{sorted(p) if isinstance(p, dict) else type(p).__name__})"
+                    ) from None
                 except (TypeError, ValueError, IndexError) as exc:
                     msg = " ".join(str(exc).split())[:200]
                     raise ShapeError(

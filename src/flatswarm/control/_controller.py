@@ -250,7 +250,18 @@ class FlatnessController(AbstractController):
         self, i: int, members: list[int] | np.ndarray, Z: Array, V: Array, capacity: int
     ) -> AgentView:
         """Agent i's padded view of (Z, V) for the given members (numpy helper, outside jit)."""
+        n, r, m = self.model.state_shape
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < n:
+            raise ShapeError(f"agent i must be an index in 0..{n - 1}, got {i!r}")
         members = [int(j) for j in members]
+        bad = [j for j in members if not 0 <= j < n]
+        if bad:
+            raise ShapeError(f"members of agent {i} must be indices in 0..{n - 1}, got {bad[0]}")
+        Zn, Vn = np.asarray(Z), np.asarray(V)
+        if Zn.shape[1:] not in ((r, m),) or Zn.shape[0] != n:
+            raise ShapeError(f"Z must have shape (N, r, m) = {(n, r, m)}, got {Zn.shape}")
+        if Vn.shape != (n, m):
+            raise ShapeError(f"V must have shape (N, m) = {(n, m)}, got {Vn.shape}")
         if i not in members:
             members = [i, *members]
         if len(members) > capacity:
@@ -261,7 +272,6 @@ class FlatnessController(AbstractController):
         pad = capacity - len(members)
         ids = np.array(members + [i] * pad, dtype=np.int32)
         mask = np.array([True] * len(members) + [False] * pad)
-        Zn, Vn = np.asarray(Z), np.asarray(V)
         return AgentView(
             agent=jnp.asarray(i, jnp.int32),
             ids=jnp.asarray(ids),

@@ -17,6 +17,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from .._errors import FlatswarmError
+from .._network import Network
 from .._types import Array, FlatState, JointState, VirtualInput
 
 
@@ -68,17 +69,35 @@ FlatMapOfModel = Callable[[JointState], FlatState]
 
 @dataclass(frozen=True)
 class ModelBased(AbstractMeasurement):
-    """Z = Λ_model(X): the flat state rebuilt through the controller's *own* coupling model.
+    """Z = Λ_model(X): the flat state rebuilt from the physical state through a coupling model.
 
-    This is the paper's reading (NOTES.md item 6a): a Nominal controller then believes its
-    acceleration is f̄₂(T, θ), blind to the coupling it does not model.
+    Args:
+        model: the network whose Λ is used; None (default) is the controller's *own* model, the
+            paper's reading (NOTES.md item 6a): a Nominal controller then believes its
+            acceleration is f̄₂(T, θ), blind to the coupling it does not model. Another network
+            (say the exact one) separates what the controller measures from what it cancels.
     """
+
+    model: Network | None = None
+
+    def __post_init__(self) -> None:
+        if self.model is not None and not isinstance(self.model, Network):
+            raise FlatswarmError("ModelBased(model=...) takes a flatswarm Network or None")
 
     def init(self, obs: Observation, flat_map: FlatMapOfModel, dt: float) -> None:
         return None
 
     def flat_state(self, state: Any, obs: Observation, flat_map: FlatMapOfModel) -> FlatState:
-        return flat_map(obs.X)
+        if self.model is None:
+            return flat_map(obs.X)
+        net = self.model
+        if tuple(obs.X.shape) != net.state_shape:
+            raise FlatswarmError(
+                f"ModelBased(model=...) has state shape {net.state_shape}, but the observed "
+                f"state is {tuple(obs.X.shape)}"
+            )
+        _, s2f, _ = net.maps()
+        return s2f(obs.X, None, net.params, None)[0]
 
     def update(self, state: Any, obs: Observation, V: VirtualInput, dt: Array | float) -> None:
         return None
