@@ -157,6 +157,12 @@ def test_model_based_measurement_through_another_model() -> None:
     _, _, b = seen.step(seen.init(obs, 0.01), jnp.asarray(0.0), obs, ref)
     np.testing.assert_allclose(np.asarray(b["Z"]), np.asarray(ref[0]), atol=1e-12)
     assert np.abs(np.asarray(a["Z"]) - np.asarray(ref[0])).max() > 1e-4  # blind to downwash
+    # A coupling alone is bound to the controller's own subsystems: the same measurement.
+    by_cpl = fs.FlatnessController(nominal, measurement=fs.ModelBased(downwash_coupling()))
+    _, _, c = by_cpl.step(by_cpl.init(obs, 0.01), jnp.asarray(0.0), obs, ref)
+    np.testing.assert_array_equal(np.asarray(c["Z"]), np.asarray(b["Z"]))
+    with pytest.raises(fs.FlatswarmError, match=r"takes a Network, a Coupling or None"):
+        fs.ModelBased("exact")  # type: ignore[arg-type]
 
 
 def test_api_mistakes_get_one_clear_error() -> None:
@@ -172,6 +178,11 @@ def test_api_mistakes_get_one_clear_error() -> None:
     def ref(t: jax.Array) -> tuple[jax.Array, jax.Array]:
         return jnp.zeros((4, 4, 2)), jnp.zeros((4, 2))
 
+    res = fs.simulate(net3, ctrl, jnp.zeros((3, 4, 2)).at[:, 2, 0].set(9.81),
+                      lambda t: (Z, jnp.zeros((3, 2))), t1=0.02, dt=0.01, record=False)  # fmt: skip
+    assert res.states is None and res.comm is None and res.outputs.shape == (2, 3, 2)
+    with pytest.raises(fs.FlatswarmError, match=r"record must be a Record, True or False"):
+        fs.simulate(net3, ctrl, jnp.zeros((3, 4, 2)), ref, t1=0.02, dt=0.01, record="all")  # type: ignore[arg-type]
     with pytest.raises(fs.ShapeError, match=r"controller's model has state shape .* \(3, 4, 2\)"):
         fs.simulate(net4, ctrl, jnp.zeros((4, 4, 2)), ref, t1=0.1, dt=0.01)
     with pytest.raises(

@@ -81,7 +81,7 @@ def simulate(
     *,
     t1: float,
     dt: float,
-    record: Record | None = None,
+    record: Record | bool | None = None,
     channels: Mapping[str, Channel] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationResult:
@@ -93,7 +93,8 @@ def simulate(
         x0: initial state (N, r, m).
         reference: ``reference(t) -> (Z_ref (N, r, m), V_ref (N, m))``, pure jax.
         t1: duration [s]; dt: RK4 step and control period [s] (dt must divide t1).
-        record: what to keep (default :class:`Record`).
+        record: what to keep: a :class:`Record` (default ``Record()``), or True / False for
+            everything / only the outputs, inputs and references.
         channels: named per-agent signals ``fn(X, U) -> (N,)`` recorded after each step (e.g.
             thrust, downwash); the system that defines them names them.
         progress: ``progress(done, total)`` called between chunks of the compiled loop.
@@ -106,7 +107,12 @@ def simulate(
         SingularityError: the run left the plant's domain or region (named: agent and time).
         NonFiniteError: the run diverged (named: agent and time).
     """
-    rec = record or Record()
+    if isinstance(record, bool):
+        rec = Record() if record else Record(states=False, comm=False)
+    elif record is None or isinstance(record, Record):
+        rec = record or Record()
+    else:
+        raise FlatswarmError(f"record must be a Record, True or False, got {type(record).__name__}")
     if not isinstance(plant, Network):
         raise ShapeError("plant must be a flatswarm Network")
     if not isinstance(controller, AbstractController):

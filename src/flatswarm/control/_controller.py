@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import jax
@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _graph
+from .._coupling import Coupling
 from .._errors import FlatswarmError, ShapeError, StructureError
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
@@ -125,6 +126,12 @@ class FlatnessController(AbstractController):
         meas = self.measurement if self.measurement is not None else ModelBased()
         if not isinstance(meas, AbstractMeasurement):
             raise ShapeError("measurement must be an AbstractMeasurement (ModelBased(), ...)")
+        if isinstance(meas, ModelBased) and isinstance(meas.model, Coupling):
+            # A coupling alone measures on this controller's own subsystems and parameters.
+            m = self.model
+            bound = Network(m.subsystem, m.n, meas.model, params=m.params, validate=m.validate,
+                            guard=m.guard, seed=m.seed)  # fmt: skip
+            meas = replace(meas, model=bound)
         object.__setattr__(self, "measurement", meas)
         f2s, s2f, _ = self.model.maps()
         self._fns["f2s"] = f2s

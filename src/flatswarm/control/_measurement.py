@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from .._coupling import Coupling
 from .._errors import FlatswarmError
 from .._network import Network
 from .._types import Array, FlatState, JointState, VirtualInput
@@ -74,15 +75,16 @@ class ModelBased(AbstractMeasurement):
     Args:
         model: the network whose Λ is used; None (default) is the controller's *own* model, the
             paper's reading (NOTES.md item 6a): a Nominal controller then believes its
-            acceleration is f̄₂(T, θ), blind to the coupling it does not model. Another network
-            (say the exact one) separates what the controller measures from what it cancels.
+            acceleration is f̄₂(T, θ), blind to the coupling it does not model. Another network,
+            or just another :class:`Coupling` on the controller's subsystems (say the exact
+            one), separates what the controller measures from what it cancels.
     """
 
-    model: Network | None = None
+    model: Network | Coupling | None = None
 
     def __post_init__(self) -> None:
-        if self.model is not None and not isinstance(self.model, Network):
-            raise FlatswarmError("ModelBased(model=...) takes a flatswarm Network or None")
+        if self.model is not None and not isinstance(self.model, (Network, Coupling)):
+            raise FlatswarmError("ModelBased(model=...) takes a Network, a Coupling or None")
 
     def init(self, obs: Observation, flat_map: FlatMapOfModel, dt: float) -> None:
         return None
@@ -91,6 +93,7 @@ class ModelBased(AbstractMeasurement):
         if self.model is None:
             return flat_map(obs.X)
         net = self.model
+        assert isinstance(net, Network), "a Coupling is bound to a network by the controller"
         if tuple(obs.X.shape) != net.state_shape:
             raise FlatswarmError(
                 f"ModelBased(model=...) has state shape {net.state_shape}, but the observed "
