@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
     ap.add_argument("--skip-reproduce", action="store_true", help="do not time reproduce")
     args = ap.parse_args(argv)
-    sizes = (4, 10) if args.quick else (4, 10, 32, 100)
+    sizes = (4,) if args.quick else (4, 10, 32, 100)
     print("== closed loop, T = 5 s, τ = 0.01 s (500 steps); median of repeats")
     print(f"   authors' Python flatness controller: {AUTHORS_MS_PER_VEHICLE_STEP} ms/vehicle-step")
     for ctrl in ("nominal", "approximate", "exact"):

@@ -75,8 +75,17 @@ def _formation(n: int, seed: int) -> jax.Array:
     return X.at[:, 0, 0].set(x)
 
 
-@pytest.mark.parametrize("torque", [False, True])
-@pytest.mark.parametrize("mode", ["exact", "approximate", "nominal"])
+@pytest.mark.parametrize(
+    ("mode", "torque"),
+    [
+        ("exact", False),
+        ("exact", True),
+        ("approximate", False),
+        ("nominal", False),
+        pytest.param("approximate", True, marks=pytest.mark.slow),
+        pytest.param("nominal", True, marks=pytest.mark.slow),
+    ],
+)
 def test_agent_input_equals_network_rows(mode: str, torque: bool) -> None:
     n = 6
     cpl = (

@@ -99,7 +99,7 @@ def test_trajectory_random_network() -> None:
     _trajectory_check(net, X0, lambda t: 0.3 * jnp.sin(2.0 * t + w), t_end=1.0)
 
 
-@pytest.mark.parametrize("torque", [False, True])
+@pytest.mark.parametrize("torque", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_trajectory_quadrotors(quad: fs.PureFeedbackSystem, torque: bool) -> None:
     net = fs.Network(quad, n=4, coupling=downwash_coupling(torque=torque))
     X0 = stacked_state(4, seed=1).at[:, 1:].set(0.0)

@@ -25,7 +25,7 @@ def support(net: fs.Network, Z: jnp.ndarray, V: jnp.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("structure", ["lower", "strong"])
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_support_equals_information_sets(structure: str, seed: int) -> None:
     N, r, m = 6, 3, 2
     net = random_network(seed, n=N, relative_degree=r, block_dim=m, structure=structure,
