@@ -13,6 +13,8 @@ CASES = {
     "bench_flatmap.py": ["--quick"],
     "bench_simulation.py": ["--quick", "--skip-reproduce"],
     "bench_network.py": ["--quick"],
+    "bench_scale.py": ["--quick"],
+    "bench_neighbours.py": ["--quick"],
 }
 
 

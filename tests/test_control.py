@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -149,7 +147,10 @@ def test_controller_step_is_algorithm_one() -> None:
     V = Vr - (Z - Zr).reshape(n, -1) @ ctrl.K.T
     np.testing.assert_allclose(np.asarray(info["V"]), np.asarray(V), atol=1e-12)
     np.testing.assert_allclose(np.asarray(U), np.asarray(net.flat_to_state(Z, V)[1]), atol=1e-10)
-    assert math.isclose(float(ctrl.comm_sizes(np.asarray(net.graph(X))[None]).max()), n - 1)
+    # the in-loop communication sets are the information sets S^i_{r+1} minus the agent itself
+    S = net.information_sets(X)[-1]
+    np.testing.assert_array_equal(np.asarray(info["comm"]), S.sum(axis=1) - 1)
+    assert int(np.asarray(info["comm"]).max()) == n - 1
 
 
 def test_model_based_measurement_through_another_model() -> None:

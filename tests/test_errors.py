@@ -176,11 +176,12 @@ def test_altitude_order_outside_domain(qnet: fs.Network) -> None:
     """Vehicle 1 above vehicle 0 breaks the exact model's order: raise, never a wrong answer."""
     X = np.asarray(stacked_state(3)).copy()
     X[1, 0, 1] = X[0, 0, 1] + 0.3
-    with pytest.raises(fs.SingularityError, match=r"subsystem i=1 is outside the domain"):
+    with pytest.raises(fs.SingularityError, match=r"subsystem j=1 acts on subsystem i=0 but comes"):
         qnet.state_to_flat(X)
     Z = np.asarray(qnet.state_to_flat(stacked_state(3))).copy()
-    Z[2, 0, 1] = Z[1, 0, 1]  # equal altitudes: F_D singular
-    with pytest.raises(fs.SingularityError, match=r"subsystem i=2 is outside the domain"):
+    Z[2, 0, 1] = Z[1, 0, 1]  # equal altitudes inside the footprint: F_D singular
+    Z[2, 0, 0] = Z[1, 0, 0] + 0.05
+    with pytest.raises(fs.SingularityError, match=r"subsystem i=[12] is outside the domain"):
         qnet.flat_to_state(Z, jnp.zeros((3, 2)))
 
 

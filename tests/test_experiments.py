@@ -142,27 +142,33 @@ def test_result_saves_and_plots(tmp_path) -> None:
 
 
 def test_singular_runs_are_flagged() -> None:
-    """Vehicles pushed to equal altitude, and a thrust driven through zero, raise by name."""
-    from flatswarm._simulator import _check_run
+    """The loop's first failures (step, agent) per check are named, earliest first."""
+    from flatswarm._simulator import _NEVER, CHECKS, _check_run
 
     plant = fs.Network(planar_quadrotor(), n=2, coupling=downwash_coupling(), validate=False)
-    K = 3
-    ok = np.ones((K, 2), bool)
-    ts = 0.01 * np.arange(1, K + 1)
-    _check_run(plant, {"finite": ok, "domain": ok, "region": ok}, ts)  # fine
-    bad = ok.copy()
-    bad[1, 1] = False
+    ctrl = fs.FlatnessController(plant)
+    ts = 0.01 * np.arange(1, 4)
+
+    def fails(**at: tuple[int, int]) -> dict[str, np.ndarray]:
+        f = np.full((len(CHECKS), 2), _NEVER, np.int32)
+        for name, (k, i) in at.items():
+            f[CHECKS.index(name)] = (k, i)
+        return {"acc:fail": f}
+
+    _check_run(plant, ctrl, fails(), ts)  # fine
     with pytest.raises(fs.SingularityError, match=r"i=1 left the domain of downwash.*t=0.02 s"):
-        _check_run(plant, {"finite": ok, "domain": bad, "region": ok}, ts)
+        _check_run(plant, ctrl, fails(domain=(1, 1)), ts)
     with pytest.raises(fs.SingularityError, match=r"i=1 left its region at t=0.02 s: thrust T > 0"):
-        _check_run(plant, {"finite": ok, "domain": ok, "region": bad}, ts)
+        _check_run(plant, ctrl, fails(region=(1, 1)), ts)
     with pytest.raises(fs.NonFiniteError, match=r"i=1 is non-finite at t=0.02 s"):
-        _check_run(plant, {"finite": bad, "domain": ok, "region": ok}, ts)
+        _check_run(plant, ctrl, fails(finite=(1, 1)), ts)
+    with pytest.raises(
+        fs.SingularityError, match=r"model downwash\(exact\) lost its acyclic order"
+    ):
+        _check_run(plant, ctrl, fails(order=(2, 0)), ts)
     # The domain is named first when it breaks at the same step as the divergence it causes.
-    dom0 = ok.copy()
-    dom0[1, 0] = False
     with pytest.raises(fs.SingularityError, match=r"i=0 left the domain"):
-        _check_run(plant, {"finite": bad, "domain": dom0, "region": ok}, ts)
+        _check_run(plant, ctrl, fails(finite=(1, 1), domain=(1, 0)), ts)
 
 
 def test_thrust_through_zero_is_flagged() -> None:

@@ -150,15 +150,22 @@ def toml_text(draw: st.DrawFn) -> str:
 # -- running main in-process ----------------------------------------------------------------
 
 
+class _Timing:
+    def __init__(self) -> None:
+        self.timing = {"compile_s": 0.1, "run_s": 0.2}
+        self.has_series = False
+
+
 class _FakeResult:
     def __init__(self, sc: Scenario) -> None:
         self.scenario, self.e_pos, self.e_max, self.mean_comm_set = sc, 1e-4, 2e-4, 1.0
+        self.result = _Timing()
 
     def summary(self) -> dict[str, Any]:
         return {"e_pos": self.e_pos, "e_max": self.e_max, "scenario": self.scenario.to_dict()}
 
 
-def _fake_simulate(sc: Scenario, progress: Any = None) -> _FakeResult:
+def _fake_simulate(sc: Scenario, progress: Any = None, record: Any = None) -> _FakeResult:
     """Stands in for the simulator: whatever reaches it must be a valid, bounded scenario."""
     assert isinstance(sc, Scenario)
     if progress is not None:  # a long run reports progress; the stand-in says it is done

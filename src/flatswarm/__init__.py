@@ -22,6 +22,7 @@ from ._errors import (  # noqa: E402
     StructureError,
 )
 from ._graph import ancestors, information_sets, k_hop  # noqa: E402
+from ._neighbours import CapacityError, CellList, Neighbours  # noqa: E402
 from ._network import Network  # noqa: E402
 from ._result import SimulationResult  # noqa: E402
 from ._simulator import Record, rollout, simulate  # noqa: E402
@@ -40,11 +41,14 @@ __version__ = "0.2.0"
 __all__ = [
     "AccelerometerObserver",
     "AgentView",
+    "CapacityError",
+    "CellList",
     "Coupling",
     "FlatnessController",
     "FlatswarmError",
     "LQRWeights",
     "ModelBased",
+    "Neighbours",
     "Network",
     "NonFiniteError",
     "Observation",

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import NonFiniteError, ShapeError, StructureError
+from ._neighbours import CellList, Neighbours, all_others
 from ._types import Adjacency, Array, JointState
 
 Structure = Literal["lower", "strong"]
@@ -64,6 +65,17 @@ class Coupling:
         uses_params: call ``delta(X, params=P)``, ``row(X, i, params=P)``, ``graph``, ``domain``
             and ``pair(x_j, x_i, p_j, p_i)`` with the network's per-subsystem parameters (a pytree
             with a leading N axis; p_j, p_i are the slices of j and i).
+        neighbours: optional :class:`CellList` (pairwise form only): ``pair`` vanishes unless
+            y^j − y^i lies in its box, so Δ sums over at most K candidates per subsystem, found
+            in O(N log N) from the flat outputs y = x_1. Without it, sums run over all pairs.
+        pair_edge: optional ``pair_edge(x_j, x_i[, p_j, p_i]) -> bool``, the edge (j, i) of G(X)
+            pair by pair (default: ``pair`` is not all zero). Communication sets use it.
+        pair_order: optional ``pair_order(x_j, x_i[, p_j, p_i]) -> bool``: True where j's effect
+            on i is large enough that j must come before i in the index order (the acyclic order of
+            a lower-triangular coupling). Default: ``pair_edge``. Checked only for "lower".
+        pair_domain: optional ``pair_domain(x_j, x_i[, p_j, p_i]) -> bool``, False where the pair
+            is singular (e.g. two vehicles at one altitude under downwash); ``in_domain`` is then
+            False for i. Evaluated over the same neighbours as ``pair``.
     """
 
     delta: Callable[..., Array] | None = None
@@ -78,6 +90,10 @@ class Coupling:
     name: str = "coupling"
     pair: Callable[..., Array] | None = None
     uses_params: bool = False
+    neighbours: CellList | None = None
+    pair_edge: Callable[..., Array] | None = None
+    pair_order: Callable[..., Array] | None = None
+    pair_domain: Callable[..., Array] | None = None
     _jit: dict[str, Callable[..., Any]] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -90,6 +106,15 @@ class Coupling:
                 "give exactly one of delta(X) -> (N, r, m) or pair(x_j, x_i) -> (r, m)"
             )
         fn = self.delta if self.delta is not None else self.pair
+        if self.pair is None and any(
+            getattr(self, k) is not None
+            for k in ("neighbours", "pair_edge", "pair_order", "pair_domain")
+        ):
+            raise ShapeError(
+                "neighbours, pair_edge, pair_order and pair_domain need the pairwise form pair=..."
+            )
+        if self.neighbours is not None and not isinstance(self.neighbours, CellList):
+            raise ShapeError(f"neighbours must be a CellList, got {type(self.neighbours).__name__}")
         if not callable(fn):
             raise ShapeError("delta must be a callable delta(X) -> (N, r, m)")
         if self.acts_on is not None:
@@ -123,6 +148,152 @@ class Coupling:
         assert self.pair is not None
         return self.pair(xj, xi, pj, pi) if self.uses_params else self.pair(xj, xi)
 
+    def _pairs(
+        self, fn: Callable[..., Array] | None, xj: Array, xi: Array, pj: Any, pi: Any
+    ) -> Array:
+        if fn is None:
+            return jnp.any(self._pair(xj, xi, pj, pi) != 0)
+        return fn(xj, xi, pj, pi) if self.uses_params else fn(xj, xi)
+
+    def read_orders(self, r: int) -> tuple[int, ...]:
+        """0-based substate orders of *other* subsystems that any Δ_k reads (declared/inferred)."""
+        out: set[int] = set()
+        for k in self.orders(r):
+            out.update(s - 1 for s in self.reads_of(k) if s <= r)
+        return tuple(sorted(out))
+
+    def gather_others(self, X: JointState, idx: Array) -> Array:
+        """X[idx] with the orders no Δ reads of others left zero: gathers are what neighbour
+        sums cost at scale (an (N, K, r, m) gather of all orders is 7x one of positions)."""
+        r = X.shape[1]
+        keep = self.read_orders(r)
+        if len(keep) == r:
+            return X[idx]
+        got = X[:, list(keep)][idx]  # (..., len(keep), m)
+        zero = jnp.zeros((*got.shape[:-2], X.shape[2]), X.dtype)
+        parts = [got[..., keep.index(s), :] if s in keep else zero for s in range(r)]
+        return jnp.stack(parts, axis=-2)
+
+    def neighbour_lists(self, Y: Array) -> Neighbours | None:
+        """Candidates from the flat outputs Y (N, m); None without a :class:`CellList`."""
+        return None if self.neighbours is None else self.neighbours(Y)
+
+    def structure_of(self, X: JointState, nb: Neighbours | None = None) -> Neighbours:
+        """The padded candidates that sums over j run on: ``nb``, a fresh list, or all pairs."""
+        if nb is not None:
+            return nb
+        if self.neighbours is not None:
+            return self.neighbours(jax.lax.stop_gradient(X[:, 0]))
+        return all_others(X.shape[0])
+
+    def over(self, fn: Callable[..., Array], X: JointState, nb: Neighbours, P: Any = None) -> Array:
+        """``fn(x_j, x_i, p_j, p_i)`` on every padded candidate: (N, K, ...), by gathers."""
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        Xj = X[nb.idx]
+        Pj = jax.tree_util.tree_map(lambda a: a[nb.idx], Pn)
+        inner = jax.vmap(fn, in_axes=(0, None, 0, None))
+        return jax.vmap(inner)(Xj, X, Pj, Pn)
+
+    def neighbour_sum(self, X: JointState, nb: Neighbours, P: Any = None) -> Array:
+        """Σ over each row's padded candidates of ``pair`` (the orders others read only)."""
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        Xj = self.gather_others(X, nb.idx)
+        Pj = jax.tree_util.tree_map(lambda a: a[nb.idx], Pn)
+        terms = jax.vmap(jax.vmap(self._pair, in_axes=(0, None, 0, None)))(Xj, X, Pj, Pn)
+        return jnp.sum(jnp.where(nb.mask[..., None, None], terms, 0.0), axis=1)
+
+    def rows_sum(self, X: JointState, rows: Array, idx: Array, mask: Array, P: Any = None) -> Array:
+        """Δ of the given rows (B,) from their padded candidates idx, mask (B, K): (B, r, m)."""
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        Xj = self.gather_others(X, idx)
+        Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+        Pi = jax.tree_util.tree_map(lambda a: a[rows], Pn)
+        inner = jax.vmap(self._pair, in_axes=(0, None, 0, None))
+        terms = jax.vmap(inner)(Xj, X[rows], Pj, Pi)
+        return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
+
+    def blocked_delta(
+        self, X: JointState, nb: Neighbours, P: Any = None, block: int = 4096
+    ) -> Array:
+        """:meth:`neighbour_sum` in blocks of rows scanned one after another, so that each
+        block's intermediates stay in cache: twice as fast at 10^5 subsystems on a CPU
+        (measured). Not differentiable by jet (a scan); the plant's integrator uses it."""
+        N = X.shape[0]
+        if N <= block:
+            return self.neighbour_sum(X, nb, P)
+        nblk = -(-N // block)
+        pad = nblk * block - N
+        idx = jnp.pad(nb.idx, ((0, pad), (0, 0))).reshape(nblk, block, -1)
+        mask = jnp.pad(nb.mask, ((0, pad), (0, 0))).reshape(nblk, block, -1)
+        rows = jnp.minimum(jnp.arange(nblk * block), N - 1).reshape(nblk, block)
+
+        def one(args: tuple[Array, Array, Array]) -> Array:
+            i, mk, rw = args
+            return self.rows_sum(X, rw, i, mk, P)
+
+        out = jax.lax.map(one, (idx, mask, rows))
+        return out.reshape(nblk * block, *X.shape[1:])[:N]
+
+    def neighbour_delta(self, X: JointState, nb: Neighbours, P: Any = None) -> Array:
+        """Δ(X) summed over the candidates ``nb``: O(E) over its edge list (segment_sum), else
+        O(N·K) over the padded rows. -> (N, r, m)."""
+        if nb.src is None or nb.dst is None or nb.live is None:
+            return self.neighbour_sum(X, nb, P)
+        if nb.src is not None and nb.dst is not None and nb.live is not None:
+            N = X.shape[0]
+            Pn = P if P is not None else jnp.zeros(N)
+            Ps = jax.tree_util.tree_map(lambda a: a[nb.src], Pn)
+            Pd = jax.tree_util.tree_map(lambda a: a[nb.dst], Pn)
+            terms = jax.vmap(self._pair)(self.gather_others(X, nb.src), X[nb.dst], Ps, Pd)
+            # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
+            rows = list(self.orders(X.shape[1]))
+            terms = jnp.where(nb.live[:, None, None], terms[:, [k - 1 for k in rows]], 0.0)
+            sums = jax.ops.segment_sum(terms, nb.dst, num_segments=N, indices_are_sorted=True)
+            zero = jnp.zeros((N, X.shape[2]), sums.dtype)
+            parts = [
+                sums[:, rows.index(k)] if k in rows else zero for k in range(1, X.shape[1] + 1)
+            ]
+            return jnp.stack(parts, axis=1)  # not a scatter: jet has no rule for one
+        raise AssertionError("unreachable")
+
+    def edges(self, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:
+        """(N, K) bool: candidate slot (i, s) of ``structure_of(X, nb)`` is an edge of G(X)."""
+        nb = self.structure_of(X, nb)
+        on = self.over(lambda a, b, c, d: self._pairs(self.pair_edge, a, b, c, d), X, nb, P)
+        return on & nb.mask
+
+    def order_ok(self, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:
+        """(N,) bool: no j after i in the index order acts on i (lower-triangular couplings).
+
+        Only pairs that ``pair_order`` marks count, so vehicles far apart may fly in any order.
+        A strongly lower-triangular coupling needs no order: all True.
+        """
+        N = X.shape[0]
+        if self.structure == "strong" or self.pair is None:
+            return jnp.ones(N, bool)
+        nb = self.structure_of(X, nb)
+        fn = self.pair_order if self.pair_order is not None else self.pair_edge
+        on = self.over(lambda a, b, c, d: self._pairs(fn, a, b, c, d), X, nb, P)
+        late = nb.mask & on & (nb.idx > jnp.arange(N)[:, None])
+        return ~jnp.any(late, axis=1)
+
+    def first_order_break(self, X: JointState, P: Any = None) -> tuple[int, int] | None:
+        """(j, i) of the first pair that breaks the index order, or None (host-side)."""
+        Xa = jnp.asarray(X)
+        ok = np.asarray(self.order_ok(Xa, None, P))
+        if ok.all():
+            return None
+        i = int(np.flatnonzero(~ok)[0])
+        nb = self.structure_of(Xa)
+        fn = self.pair_order if self.pair_order is not None else self.pair_edge
+        on = np.asarray(self.over(lambda a, b, c, d: self._pairs(fn, a, b, c, d), Xa, nb, P))
+        idx, mask = np.asarray(nb.idx), np.asarray(nb.mask)
+        js = [int(j) for j, o, mk in zip(idx[i], on[i], mask[i], strict=True) if mk and o and j > i]
+        return (min(js), i)
+
     def masked_delta(self, X: JointState, mask: Array, P: Any = None) -> Array:
         """Δ of the sub-network of the subsystems with ``mask`` True (pairwise form only).
 
@@ -139,9 +310,15 @@ class Coupling:
 
         return jax.vmap(on_i)(X, Pn, jnp.arange(N))
 
-    def eval(self, X: JointState, P: Any = None) -> Array:
-        """Δ(X), shape (N, r, m)."""
+    def eval(self, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
+        """Δ(X), shape (N, r, m); over the candidates ``nb`` (or a fresh list) with a CellList.
+
+        Inside jet, pass ``nb`` built from the primal flat outputs: the search itself is not
+        differentiated.
+        """
         if self.pair is not None:
+            if self.neighbours is not None or nb is not None:
+                return self.neighbour_delta(X, self.structure_of(X, nb), P)
             return self.masked_delta(X, jnp.ones(X.shape[0], bool), P)
         assert self.delta is not None
         return self.delta(X, params=P) if self.uses_params else self.delta(X)
@@ -155,13 +332,29 @@ class Coupling:
         use = mask & (jnp.arange(N) != i)
         return jnp.sum(jnp.where(use[:, None, None], terms, 0.0), axis=0)
 
-    def eval_row(self, X: JointState, i: Array, P: Any = None) -> Array:
+    def eval_row(
+        self, X: JointState, i: Array, P: Any = None, nb: Neighbours | None = None
+    ) -> Array:
         """Δ^i(X), shape (r, m): ``row`` if given, a sum over j for a pairwise coupling."""
         if self.row is not None:
             return self.row(X, i, params=P) if self.uses_params else self.row(X, i)
+        if self.pair is not None and (self.neighbours is not None or nb is not None):
+            nb = self.structure_of(X, nb)
+            return self.neighbour_row(X, i, nb.idx[i], nb.mask[i], P)
         if self.pair is not None:
             return self.masked_row(X, i, jnp.ones(X.shape[0], bool), P)
         return self.eval(X, P)[i]
+
+    def neighbour_row(
+        self, X: JointState, i: Array, idx: Array, mask: Array, P: Any = None
+    ) -> Array:
+        """Δ^i from i's padded candidates ``idx`` (K,) and ``mask`` (K,) alone: O(K)."""
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        xi, pi = X[i], _take(Pn, i)
+        Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+        terms = jax.vmap(lambda xj, pj: self._pair(xj, xi, pj, pi))(self.gather_others(X, idx), Pj)
+        return jnp.sum(jnp.where(mask[:, None, None], terms, 0.0), axis=0)
 
     @property
     def has_row(self) -> bool:
@@ -195,11 +388,21 @@ class Coupling:
             G = jnp.any(jac != 0, axis=(1, 2, 4, 5)).T  # [j, i]
         return G & ~jnp.eye(N, dtype=bool)
 
-    def in_domain(self, X: JointState, P: Any = None) -> Array:
-        """``domain(X)`` as (N,) bool (all True without a domain); jittable."""
-        if self.domain is None:
-            return jnp.ones(X.shape[0], bool)
-        return jnp.asarray(self.domain(X, params=P) if self.uses_params else self.domain(X))
+    @property
+    def has_domain(self) -> bool:
+        """True if a domain is declared (``domain`` or ``pair_domain``)."""
+        return self.domain is not None or self.pair_domain is not None
+
+    def in_domain(self, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
+        """(N,) bool: ``domain(X)`` and ``pair_domain`` over the candidates; jittable."""
+        ok = jnp.ones(X.shape[0], bool)
+        if self.domain is not None:
+            ok = ok & jnp.asarray(self.domain(X, params=P) if self.uses_params else self.domain(X))
+        if self.pair_domain is not None:
+            nb = self.structure_of(X, nb)
+            good = self.over(lambda a, b, c, d: self._pairs(self.pair_domain, a, b, c, d), X, nb, P)
+            ok = ok & ~jnp.any(nb.mask & ~good, axis=1)
+        return ok
 
     # -- declared structure ---------------------------------------------------------------
     def orders(self, r: int) -> tuple[int, ...]:
@@ -220,7 +423,7 @@ class Coupling:
 
     def outside_domain(self, X: JointState, P: Any = None) -> int | None:
         """First subsystem index outside ``domain``, or None."""
-        if self.domain is None:
+        if not self.has_domain:
             return None
         ok = np.asarray(self.in_domain(jnp.asarray(X), P), dtype=bool)
         bad = np.flatnonzero(~ok)

@@ -27,11 +27,13 @@ import jax.numpy as jnp
 from jax.experimental.jet import jet
 
 from ._coupling import Coupling
+from ._neighbours import Neighbours
 from ._subsystem import PureFeedbackSystem
 from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
 StageKind = Literal["uncoupled", "parallel", "top-down"]
 Mask = Array | None
+Nb = Neighbours | None
 
 
 def _terms(S: Array) -> list[Array]:
@@ -61,9 +63,20 @@ def _vmap_sub(fn: Callable[..., Array], P: Any) -> Callable[..., Array]:
     return jax.vmap(fn, in_axes=(0, 0, None if P is None else 0))
 
 
-def coupling_delta(cpl: Coupling, X: JointState, P: Any, mask: Mask) -> Array:
-    """Δ(X) of the whole network, or of the masked sub-network."""
-    return cpl.eval(X, P) if mask is None else cpl.masked_delta(X, mask, P)
+def coupling_delta(cpl: Coupling, X: JointState, P: Any, mask: Mask, nb: Nb = None) -> Array:
+    """Δ(X) of the whole network (over the neighbours ``nb``, if any), or of the masked one."""
+    return cpl.eval(X, P, nb) if mask is None else cpl.masked_delta(X, mask, P)
+
+
+def neighbours_for(cpl: Coupling | None, Y: Array, mask: Mask, nb: Nb) -> Nb:
+    """The neighbour lists a map runs on: those given, else built from the primal outputs Y.
+
+    Built before any jet call, so the search is never differentiated. A masked sub-network
+    (one agent's view) sums over its members instead.
+    """
+    if nb is not None or mask is not None or cpl is None or cpl.neighbours is None:
+        return nb
+    return cpl.neighbours(Y)
 
 
 def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask) -> Array:
@@ -85,7 +98,7 @@ def stage_kinds(sub: PureFeedbackSystem, coupling: Coupling | None) -> tuple[Sta
     return tuple(kinds)
 
 
-FlatToState = Callable[[FlatState, VirtualInput, Any, Mask], tuple[JointState, JointInput]]
+FlatToState = Callable[..., tuple[JointState, JointInput]]
 
 
 def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> FlatToState:
@@ -97,13 +110,13 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
     r = sub.relative_degree
     kinds = stage_kinds(sub, coupling)
 
-    def make_stage(k: int, kind: StageKind) -> Callable[[Array, Array, Any, Mask], Array]:
+    def make_stage(k: int, kind: StageKind) -> Callable[[Array, Array, Any, Mask, Nb], Array]:
         def own(Xp_i: Array, w: Array, p_i: Any) -> Array:
             return sub.h(k - 1, *[Xp_i[s] for s in range(k - 1)], w, params=p_i)
 
         if kind == "uncoupled":
 
-            def uncoupled(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
+            def uncoupled(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
                 g = lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P)  # noqa: E731
                 return _jet_series(g, (Xs, dS))
 
@@ -113,9 +126,9 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
         assert cpl is not None
         if kind == "parallel":
 
-            def parallel(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
+            def parallel(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
                 def g(Xp: Array, dp: Array) -> Array:
-                    D = coupling_delta(cpl, _pad_orders(Xp, r), P, mask)[:, k - 2]
+                    D = coupling_delta(cpl, _pad_orders(Xp, r), P, mask, nb)[:, k - 2]
                     return _vmap_sub(own, P)(Xp, dp - D, P)
 
                 return _jet_series(g, (Xs, dS))
@@ -125,7 +138,36 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
         def pad_with(Xp: Array, Xk: Array) -> Array:
             return _pad_orders(jnp.concatenate([Xp, Xk[:, None]], axis=1), r)
 
-        def top_down(Xs: Array, dS: Array, P: Any, mask: Mask) -> Array:
+        def top_down_nb(Xs: Array, dS: Array, P: Any, nb: Neighbours) -> Array:
+            # Row i reads only its K candidates: the jet runs on gathered (K, ...) series and
+            # the carry is updated in place, so one row costs O(K), not O(N).
+            N = Xs.shape[1]
+            Pn = P if P is not None else jnp.zeros(N)
+
+            def body(carry: Array, i: Array) -> tuple[Array, None]:
+                idx, msk = nb.idx[i], nb.mask[i]
+                p_i = None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
+                pi = jax.tree_util.tree_map(lambda a: a[i], Pn)
+                Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+
+                def g(Xp_j: Array, Xk_j: Array, Xp_i: Array, Xk_i: Array, dp_i: Array) -> Array:
+                    xj = pad_with(Xp_j, Xk_j)  # (K, r, m)
+                    xi = pad_with(Xp_i[None], Xk_i[None])[0]
+                    terms = jax.vmap(lambda a, pj: cpl._pair(a, xi, pj, pi))(xj, Pj)
+                    D_i = jnp.sum(jnp.where(msk[:, None, None], terms, 0.0), axis=0)[k - 2]
+                    return own(Xp_i, dp_i - D_i, p_i)
+
+                args = (Xs[:, idx], carry[:, idx], Xs[:, i], carry[:, i], dS[:, i])
+                new = _jet_series(g, args)
+                return carry.at[:, i].set(new), None
+
+            init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
+            out, _ = jax.lax.scan(body, init, jnp.arange(N))
+            return out
+
+        def top_down(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
+            if nb is not None and mask is None:
+                return top_down_nb(Xs, dS, P, nb)
             N = Xs.shape[1]
             use_row = cpl.has_row or mask is not None
 
@@ -164,15 +206,16 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
     stages = [make_stage(k, kind) for k, kind in zip(range(2, r + 2), kinds, strict=True)]
 
     def flat_to_state(
-        Z: FlatState, V: VirtualInput, P: Any = None, mask: Mask = None
+        Z: FlatState, V: VirtualInput, P: Any = None, mask: Mask = None, nb: Nb = None
     ) -> tuple[JointState, JointInput]:
+        nb = neighbours_for(coupling, Z[:, 0], mask, nb)
         # Φ_1 = y with derivatives 0..r: shape (r+1, N, m).
         phis = [jnp.concatenate([jnp.swapaxes(Z, 0, 1), V[None]], axis=0)]
         for k, stage in zip(range(2, r + 2), stages, strict=True):
             n = r + 1 - k  # derivative terms needed of Φ_k
             Xs = jnp.stack([p[: n + 1] for p in phis], axis=2)  # (n+1, N, k-1, m)
             dS = phis[-1][1 : n + 2]  # d/dt Φ_{k-1}
-            phis.append(stage(Xs, dS, P, mask))
+            phis.append(stage(Xs, dS, P, mask, nb))
         X = jnp.stack([p[0] for p in phis[:r]], axis=1)
         return X, phis[r][0]
 
@@ -181,29 +224,31 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
 
 def build_vector_field(
     sub: PureFeedbackSystem, coupling: Coupling | None
-) -> Callable[[JointState, JointInput, Any, Mask], JointState]:
-    """Joint dynamics f(X, U, P, mask) = f̄(X, U) + Δ(X), shape (N, r, m)."""
+) -> Callable[..., JointState]:
+    """Joint dynamics f(X, U, P, mask, nb) = f̄(X, U) + Δ(X), shape (N, r, m)."""
 
     def fbar(X: JointState, U: JointInput, P: Any) -> JointState:
         return jax.vmap(sub.vector_field, in_axes=(0, 0, None if P is None else 0))(X, U, P)
 
     if coupling is None:
 
-        def uncoupled(X: JointState, U: JointInput, P: Any = None, mask: Mask = None) -> JointState:
+        def uncoupled(
+            X: JointState, U: JointInput, P: Any = None, mask: Mask = None, nb: Nb = None
+        ) -> JointState:
             return fbar(X, U, P)
 
         return uncoupled
     cpl = coupling
 
-    def f(X: JointState, U: JointInput, P: Any = None, mask: Mask = None) -> JointState:
-        return fbar(X, U, P) + coupling_delta(cpl, X, P, mask)
+    def f(
+        X: JointState, U: JointInput, P: Any = None, mask: Mask = None, nb: Nb = None
+    ) -> JointState:
+        return fbar(X, U, P) + coupling_delta(cpl, X, P, mask, nb)
 
     return f
 
 
-StateToFlat = Callable[
-    [JointState, JointInput | None, Any, Mask], tuple[FlatState, VirtualInput | None]
-]
+StateToFlat = Callable[..., tuple[FlatState, VirtualInput | None]]
 
 
 def _taylor(G: Callable[[Array], Array], X: Array, n_terms: int) -> list[Array]:
@@ -229,17 +274,20 @@ def build_state_to_flat(sub: PureFeedbackSystem, coupling: Coupling | None) -> S
     field = build_vector_field(sub, coupling)
 
     def state_to_flat(
-        X: JointState, U: JointInput | None, P: Any = None, mask: Mask = None
+        X: JointState, U: JointInput | None, P: Any = None, mask: Mask = None, nb: Nb = None
     ) -> tuple[FlatState, VirtualInput | None]:
+        nb = neighbours_for(coupling, X[:, 0], mask, nb)
         with_u = U is not None
         Uc = U if U is not None else jnp.zeros((X.shape[0], X.shape[2]), X.dtype)
 
         def G(Xc: Array) -> Array:
-            d = field(Xc, Uc, P, mask)
+            d = field(Xc, Uc, P, mask, nb)
             if with_u:
                 return d
             return jnp.concatenate([d[:, : r - 1], jnp.zeros_like(d[:, r - 1 :])], axis=1)
 
+        # Not blocked like the plant's sum: jet's series arithmetic, not memory, bounds it
+        # (blocking was 2x slower at 10^5, measured).
         terms = _taylor(G, X, r if with_u else r - 1)
         ys = [X[:, 0]] + [t[:, 0] for t in terms]
         Z = jnp.stack(ys[:r], axis=1)
@@ -250,7 +298,7 @@ def build_state_to_flat(sub: PureFeedbackSystem, coupling: Coupling | None) -> S
 
 def build_flat_outputs(
     sub: PureFeedbackSystem, coupling: Coupling | None, q: int
-) -> Callable[[JointState, Any], Array]:
+) -> Callable[..., Array]:
     """(X, P) -> (y, ẏ, …, y^(q-1)) of the true flow, (N, q) + (m,), q ≤ r: what sensors measure.
 
     Only the q − 1 derivatives asked for are computed, so an accelerometer (q = 3) costs two
@@ -261,11 +309,12 @@ def build_flat_outputs(
         raise ValueError(f"q must lie in 1..r = {r}, got {q}")
     field = build_vector_field(sub, coupling)
 
-    def outputs(X: JointState, P: Any = None) -> Array:
+    def outputs(X: JointState, P: Any = None, nb: Nb = None) -> Array:
+        nb = neighbours_for(coupling, X[:, 0], None, nb)
         Uc = jnp.zeros((X.shape[0], X.shape[2]), X.dtype)
 
         def G(Xc: Array) -> Array:
-            d = field(Xc, Uc, P, None)
+            d = field(Xc, Uc, P, None, nb)
             return jnp.concatenate([d[:, : r - 1], jnp.zeros_like(d[:, r - 1 :])], axis=1)
 
         terms = _taylor(G, X, q - 1)

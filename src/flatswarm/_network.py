@@ -161,6 +161,7 @@ class Network:
             "vector_field": jax.jit(lambda X, U: field_(X, U, P, None)),
             "regularity": jax.jit(lambda X, U: reg(X, U, P)),
             "domain": jax.jit(lambda X: cpl.in_domain(X, P)) if cpl else (lambda X: None),
+            "order": jax.jit(lambda X: cpl.order_ok(X, None, P)) if cpl else (lambda X: None),
         }
         object.__setattr__(self, "_maps", maps)
 
@@ -382,8 +383,9 @@ class Network:
     def maps(self) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
         """The unjitted pure builders ``(flat_to_state, state_to_flat, vector_field)``.
 
-        Each takes ``(…, P, mask)`` (see ``_flatmap``); controllers compose them into their own
-        compiled loops.
+        Each takes ``(…, P, mask=None, nb=None)`` (see ``_flatmap``): a mask selects a
+        sub-network, ``nb`` gives neighbour lists built elsewhere (else they are built from the
+        flat outputs). Controllers compose them into their own compiled loops.
         """
         sub, cpl = self.subsystem, self.coupling
         return (
@@ -397,7 +399,7 @@ class Network:
         """Joint dynamics f(X, U), shape (N, r, m)."""
         X = _as_float("X", X, self.state_shape)
         U = _as_float("U", U, (self.n, self.m))
-        self._check_domain(X)
+        self._check_domain(X, order=False)  # the dynamics need no order, only the flat map
         out = self.pure_vector_field(X, U)
         self._check_finite("vector field", out)
         return out
@@ -519,16 +521,28 @@ class Network:
                 f"(reciprocal condition {rc[i, k]:.3g}); Assumption 1 fails there"
             )
 
-    def _check_domain(self, X: Array) -> None:
-        if self.coupling is None or self.coupling.domain is None:
+    def _check_domain(self, X: Array, *, order: bool = True) -> None:
+        cpl = self.coupling
+        if cpl is None:
             return
-        ok = np.asarray(self._maps["domain"](X), dtype=bool)
-        bad = np.flatnonzero(~ok)
-        if bad.size:
-            raise SingularityError(
-                f"subsystem i={int(bad[0])} is outside the domain of {self.coupling.name}: "
-                f"{self.coupling.domain_help or 'domain(X) is False there'}"
-            )
+        if cpl.has_domain:
+            ok = np.asarray(self._maps["domain"](X), dtype=bool)
+            bad = np.flatnonzero(~ok)
+            if bad.size:
+                raise SingularityError(
+                    f"subsystem i={int(bad[0])} is outside the domain of {cpl.name}: "
+                    f"{cpl.domain_help or 'domain(X) is False there'}"
+                )
+        if order and cpl.structure == "lower" and cpl.is_pairwise:
+            ok = np.asarray(self._maps["order"](X), dtype=bool)
+            if not ok.all():
+                brk = cpl.first_order_break(X, self.params)
+                j, i = brk if brk is not None else (-1, int(np.flatnonzero(~ok)[0]))
+                raise SingularityError(
+                    f"{cpl.name}: subsystem j={j} acts on subsystem i={i} but comes after it in "
+                    "the index order; the lower-triangular flat map needs every interacting "
+                    "pair in index order (renumber the subsystems, e.g. by altitude)"
+                )
 
     def _check_finite(self, what: str, A: Array, *, order_offset: int = 0) -> None:
         a = np.asarray(A)

@@ -14,33 +14,61 @@ import numpy as np
 class SimulationResult:
     """One closed-loop run, sampled after each step k = 1..K (t = k·dt).
 
+    The series (outputs, references, inputs, states, comm, channels) are None when the run
+    kept only its reductions (``Record(series=False)``, or automatically for large runs); the
+    metrics then come from the sums the loop kept.
+
     Attributes:
         t: (K,) [s].
-        outputs: flat outputs y = x_1, (K, N, m).
-        references: y_ref at the same instants, (K, N, m).
-        inputs: U applied over each step, (K, N, m).
+        outputs: flat outputs y = x_1, (K, N, m), or None.
+        references: y_ref at the same instants, (K, N, m), or None.
+        inputs: U applied over each step, (K, N, m), or None.
         states: full states (K, N, r, m), or None if not recorded.
         comm: size of each agent's communication set at each step (K, N), or None.
         channels: named per-agent series (K, N) that the system supplied (e.g. "thrust").
         dt: the control period [s].
-        timing: wall times of the compiled loop: "compile_s" and "run_s".
+        timing: wall times: "compile_s" and "run_s" (the compiled loop alone).
         meta: free-form labels (controller, scenario) carried into ``summary``.
+        error_sum: Σ_k ‖y^i − y^i_ref‖ per agent (N,), kept by the loop.
+        error_max: largest output error, kept by the loop.
+        comm_mean: mean communication-set size per agent (N,); comm_max: the largest.
+        messages: messages Algorithm 1 sends at each step (K,) (one per member of each set).
+        message_bytes: bytes of one message.
+        channel_range: (min, max) of each channel over agents and time.
+        neighbours: capacities and use of the neighbour lists ("plant", "model").
+        n: number of agents.
     """
 
     t: np.ndarray
-    outputs: np.ndarray
-    references: np.ndarray
-    inputs: np.ndarray
+    outputs: np.ndarray | None
+    references: np.ndarray | None
+    inputs: np.ndarray | None
     states: np.ndarray | None = None
     comm: np.ndarray | None = None
     channels: dict[str, np.ndarray] = field(default_factory=dict)
     dt: float = 0.0
     timing: dict[str, float] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    error_sum: np.ndarray | None = None
+    error_max: float | None = None
+    comm_mean: np.ndarray | None = None
+    comm_max: int | None = None
+    messages: np.ndarray | None = None
+    message_bytes: int = 0
+    channel_range: dict[str, tuple[float, float]] = field(default_factory=dict)
+    neighbours: dict[str, Any] = field(default_factory=dict)
+    n: int = 0
+
+    @property
+    def has_series(self) -> bool:
+        """True if the time series were kept."""
+        return self.outputs is not None and self.references is not None
 
     @property
     def errors(self) -> np.ndarray:
-        """‖y^i(kτ) − y^i_ref(kτ)‖, shape (K, N)."""
+        """‖y^i(kτ) − y^i_ref(kτ)‖, shape (K, N) (needs the series)."""
+        if self.outputs is None or self.references is None:
+            raise ValueError("this run kept no series (Record(series=True) keeps them)")
         return np.linalg.norm(self.outputs - self.references, axis=-1)
 
     @property
@@ -51,46 +79,67 @@ class SimulationResult:
     @property
     def e_pos(self) -> float:
         """The paper's mean output error: τ/(N T) Σ_i Σ_k ‖y^i(kτ) − y^i_ref(kτ)‖."""
-        N = self.errors.shape[1]
-        return float(self.dt / (N * self.duration) * self.errors.sum())
+        return float(np.mean(self.e_pos_per_vehicle))
 
     @property
     def e_pos_per_vehicle(self) -> np.ndarray:
         """The same mean for each agent alone, (N,)."""
-        return self.dt / self.duration * self.errors.sum(axis=0)
+        if self.has_series:
+            return self.dt / self.duration * self.errors.sum(axis=0)
+        assert self.error_sum is not None
+        return self.dt / self.duration * np.asarray(self.error_sum)
 
     @property
     def e_max(self) -> float:
         """Largest output error over agents and time."""
-        return float(self.errors.max())
+        if self.has_series:
+            return float(self.errors.max())
+        assert self.error_max is not None
+        return float(self.error_max)
 
     @property
     def mean_comm_set(self) -> float:
         """Mean communication-set size over agents and steps (0 if not recorded)."""
+        if self.comm_mean is not None:
+            return float(np.mean(self.comm_mean))
         return 0.0 if self.comm is None else float(self.comm.mean())
+
+    @property
+    def max_comm_set(self) -> int:
+        """Largest communication set over agents and steps."""
+        if self.comm_max is not None:
+            return int(self.comm_max)
+        return 0 if self.comm is None else int(self.comm.max())
 
     def summary(self) -> dict[str, Any]:
         """Scalars for JSON output."""
+        steps = int(self.t.shape[0])
+        msgs = 0.0 if self.messages is None else float(np.mean(self.messages))
         out: dict[str, Any] = {
             "e_pos": self.e_pos,
             "e_max": self.e_max,
             "mean_comm_set": self.mean_comm_set,
-            "max_comm_set": 0 if self.comm is None else int(self.comm.max()),
+            "max_comm_set": self.max_comm_set,
+            "messages_per_step": msgs,
+            "bytes_per_step": msgs * self.message_bytes,
+            "bytes_per_vehicle_step": msgs * self.message_bytes / max(self.n, 1),
             "e_pos_per_vehicle": self.e_pos_per_vehicle.tolist(),
-            **{f"min_{k}": float(v.min()) for k, v in self.channels.items()},
+            **{f"min_{k}": lo for k, (lo, _) in self.channel_range.items()},
             "timing": dict(self.timing),
+            "steps": steps,
         }
+        if self.neighbours:
+            out["neighbours"] = dict(self.neighbours)
         out.update(self.meta)
         return out
 
     def save(self, path: str | Path) -> Path:
         """Write the summary and every recorded series (states included) as JSON."""
-        series: dict[str, Any] = {
-            "t": self.t.tolist(),
-            "outputs": self.outputs.tolist(),
-            "references": self.references.tolist(),
-            "inputs": self.inputs.tolist(),
-        }
+        series: dict[str, Any] = {"t": self.t.tolist()}
+        for name in ("outputs", "references", "inputs"):
+            v = getattr(self, name)
+            if v is not None:
+                series[name] = v.tolist()
         if self.states is not None:
             series["states"] = self.states.tolist()
         if self.comm is not None:
@@ -104,6 +153,8 @@ class SimulationResult:
         """Outputs with references (left, first two output coordinates) and per-agent error."""
         from matplotlib.figure import Figure
 
+        if self.outputs is None or self.references is None:
+            raise ValueError("a figure needs the series: run with Record(series=True)")
         fig = Figure(figsize=(10, 4))
         ax1, ax2 = fig.subplots(1, 2)
         m = self.outputs.shape[-1]

@@ -19,6 +19,7 @@ import numpy as np
 
 from ._errors import FlatswarmError, NonFiniteError, ShapeError, SingularityError
 from ._flatmap import build_flat_outputs
+from ._neighbours import CapacityError, Neighbours, cache_init, cache_update, mark_stale
 from ._network import Network
 from ._result import SimulationResult
 from ._types import Array, JointInput, JointState
@@ -35,17 +36,48 @@ MAX_STEPS = 10_000_000
 MAX_RECORD_BYTES = 8 * 2**30
 
 
+#: Recorded series smaller than this [bytes] are kept automatically (``Record(series=None)``).
+SERIES_AUTO_BYTES = 256 * 2**20
+#: Sentinel step of a check that never failed.
+_NEVER = 2**31 - 1
+#: The in-loop checks, in the order they are named when several fail at one step.
+CHECKS = ("domain", "finite", "region", "order")
+
+
 @dataclass(frozen=True)
 class Record:
     """What :func:`simulate` keeps at every step.
 
+    Whatever is recorded, the loop reduces in place: per-agent error sums and maxima,
+    communication-set statistics and message counts, and the first failure of every check, so
+    a run of 10^5 agents needs memory for its state only.
+
     Attributes:
-        states: the full state X (K, N, r, m); the outputs y, inputs and references always are.
-        comm: each agent's communication-set size (from the controller's graph).
+        series: keep the time series (outputs, inputs, references; ``states`` and ``comm`` if
+            set). None (default): keep them when they need less than ``SERIES_AUTO_BYTES``.
+        states: with the series, also the full state X (K, N, r, m).
+        comm: with the series, each agent's communication-set size at each step (K, N).
     """
 
+    series: bool | None = None
     states: bool = True
     comm: bool = True
+
+    def bytes_per_step(self, n: int, r: int, m: int, channels: int) -> int:
+        """Bytes one step adds to the recorded series."""
+        return (
+            8 * n * m * 2
+            + (8 * n * r * m if self.states else 0)
+            + (4 * n if self.comm else 0)
+            + 8 * n * channels
+        )
+
+    def resolve(self, steps: int, n: int, r: int, m: int, channels: int) -> Record:
+        """``series`` decided: True if asked, or automatically when small enough."""
+        if self.series is not None:
+            return self
+        size = steps * self.bytes_per_step(n, r, m, channels)
+        return replace(self, series=size <= SERIES_AUTO_BYTES)
 
 
 def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointState:
@@ -84,6 +116,7 @@ def simulate(
     record: Record | bool | None = None,
     channels: Mapping[str, Channel] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    shard: bool | None = None,
 ) -> SimulationResult:
     """Run ``controller`` on ``plant`` from x0 for t1 seconds at control period dt.
 
@@ -93,22 +126,28 @@ def simulate(
         x0: initial state (N, r, m).
         reference: ``reference(t) -> (Z_ref (N, r, m), V_ref (N, m))``, pure jax.
         t1: duration [s]; dt: RK4 step and control period [s] (dt must divide t1).
-        record: what to keep: a :class:`Record` (default ``Record()``), or True / False for
-            everything / only the outputs, inputs and references.
-        channels: named per-agent signals ``fn(X, U) -> (N,)`` recorded after each step (e.g.
-            thrust, downwash); the system that defines them names them.
+        record: what to keep: a :class:`Record` (default ``Record()``: series when small), True
+            (every series, whatever its size) or False (no states or comm series);
+            ``Record(series=False)`` keeps the reductions only.
+        channels: named per-agent signals ``fn(X, U) -> (N,)`` (e.g. thrust, downwash); their
+            series are kept with the others, and their minimum and maximum always.
         progress: ``progress(done, total)`` called between chunks of the compiled loop.
+        shard: split the agent axis over the visible devices (a 1-D ``jax.sharding`` mesh);
+            None (default): when there is more than one device and it divides N. XLA
+            partitions the loop; a neighbour gather across shards becomes communication.
 
     Returns:
         A :class:`SimulationResult` with samples at t = dt, 2 dt, …, t1.
 
     Raises:
         FlatswarmError: bad arguments (shapes, a dt that does not divide t1, too many steps).
-        SingularityError: the run left the plant's domain or region (named: agent and time).
+        CapacityError: a neighbour list overflowed (it names the capacity needed).
+        SingularityError: the run left the plant's domain or region, or the controller model's
+            acyclic order (named: agent and time).
         NonFiniteError: the run diverged (named: agent and time).
     """
     if isinstance(record, bool):
-        rec = Record() if record else Record(states=False, comm=False)
+        rec = Record(series=True) if record else Record(states=False, comm=False)
     elif record is None or isinstance(record, Record):
         rec = record or Record()
     else:
@@ -124,13 +163,13 @@ def simulate(
         raise ShapeError(f"x0 must have shape (N, r, m) = {(N, r, m)}, got {tuple(X0.shape)}")
     if not np.all(np.isfinite(np.asarray(X0))):
         raise NonFiniteError("x0 has non-finite values")
-    per_step = 8 * N * m * 3 + (8 * N * r * m if rec.states else 0) + (N * N if rec.comm else 0)
-    per_step += 8 * N * len(channels or {})
-    if steps * per_step > MAX_RECORD_BYTES:
+    rec = rec.resolve(steps, N, r, m, len(channels or {}))
+    if rec.series and steps * rec.bytes_per_step(N, r, m, len(channels or {})) > MAX_RECORD_BYTES:
+        size = steps * rec.bytes_per_step(N, r, m, len(channels or {})) / 2**30
         raise FlatswarmError(
-            f"recording {steps} steps of {N} agents needs about {steps * per_step / 2**30:.1f} "
-            f"GiB (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB); record less (Record(states=False, "
-            "comm=False)) or run fewer steps"
+            f"recording {steps} steps of {N} agents needs about {size:.1f} GiB (limit "
+            f"{MAX_RECORD_BYTES / 2**30:.0f} GiB); record less (record=False keeps the "
+            "reductions only) or run fewer steps"
         )
     model = getattr(controller, "model", None)
     if isinstance(model, Network) and model.state_shape != plant.state_shape:
@@ -160,12 +199,26 @@ def simulate(
     if q > r:
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
 
+    devices = jax.devices()
+    use = (len(devices) > 1 and N % len(devices) == 0) if shard is None else bool(shard)
+    if use and N % len(devices):
+        raise FlatswarmError(
+            f"shard=True needs the number of agents ({N}) to be a multiple of the number of "
+            f"devices ({len(devices)})"
+        )
+    if use:
+        mesh = jax.sharding.Mesh(np.array(devices), ("agents",))
+        X0 = jax.device_put(
+            X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents"))
+        )
     loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}))
-    carry = loop.init(X0)
     t_start = time.perf_counter()
+    t0 = time.perf_counter()
+    init = jax.jit(loop.init).lower(X0).compile()
+    compile_s = time.perf_counter() - t0
+    carry = init(X0)
     chunk = steps if progress is None else max(1, math.ceil(steps / 20))
     parts: list[dict[str, np.ndarray]] = []
-    compile_s = 0.0
     done = 0
     while done < steps:
         n = min(chunk, steps - done)
@@ -181,9 +234,11 @@ def simulate(
         done += n
         if progress is not None:
             progress(done, steps)
+    jax.block_until_ready(carry)
     run_s = time.perf_counter() - t_start - compile_s
     series = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    res = finish(plant, controller, reference, series, dt, list(channels or {}), comm=rec.comm)
+    series.update({k: np.asarray(v) for k, v in loop.reductions(carry).items()})
+    res = finish(plant, controller, reference, series, dt, list(channels or {}))
     return replace(res, timing={"compile_s": compile_s, "run_s": run_s})
 
 
@@ -203,12 +258,14 @@ def rollout(
     What :func:`simulate` runs, without its checks and chunking; vmap or jit it to run many
     controllers at once (e.g. a sweep over a model parameter), then call :func:`finish`.
     """
-    loop = _compose(
-        plant, controller, reference, dt, controller.truth_orders, record or Record(),
-        dict(channels or {}),
+    rec = (record or Record()).resolve(
+        steps, *plant.state_shape, len(channels or {})
     )  # fmt: skip
-    _, series = jax.lax.scan(loop.body, loop.init(jnp.asarray(x0)), jnp.arange(steps))
-    return dict(series)
+    loop = _compose(
+        plant, controller, reference, dt, controller.truth_orders, rec, dict(channels or {}),
+    )  # fmt: skip
+    carry, series = jax.lax.scan(loop.body, loop.init(jnp.asarray(x0)), jnp.arange(steps))
+    return {**series, **loop.reductions(carry)}
 
 
 def finish(
@@ -221,25 +278,41 @@ def finish(
     *,
     comm: bool = True,
 ) -> SimulationResult:
-    """Check a recorded run (raising at the first invalid step) and build its result."""
+    """Check a run (raising at the first invalid step, or on a neighbour overflow) and build
+    its result from the series and reductions of :func:`rollout`."""
     series = {k: np.asarray(v) for k, v in series.items()}
-    steps, N = series["y"].shape[:2]
+    steps = int(series["messages"].shape[0])
+    N = plant.n
     ts = dt * np.arange(1, steps + 1)
-    refs = np.asarray(jax.jit(jax.vmap(lambda t: reference(t)[0][:, 0]))(jnp.asarray(ts)))
-    _check_run(plant, series, ts)
-    sizes = None
-    if comm:
-        g = series.get("graph")
-        sizes = controller.comm_sizes(g) if g is not None else np.zeros((steps, N), np.int64)
+    _check_capacity(plant, controller, series)
+    _check_run(plant, controller, series, ts)
+    has = "y" in series
+    refs = None
+    if has:
+        refs = np.asarray(jax.jit(jax.vmap(lambda t: reference(t)[0][:, 0]))(jnp.asarray(ts)))
+    chans = {name: series[f"ch:{name}"] for name in channel_names if f"ch:{name}" in series}
+    comm_steps = series.get("comm") if comm else None
     return SimulationResult(
         t=ts,
-        outputs=series["y"],
+        outputs=series["y"] if has else None,
         references=refs,
-        inputs=series["U"],
+        inputs=series["U"] if has else None,
         states=series.get("X"),
-        comm=sizes,
-        channels={name: series[f"ch:{name}"] for name in channel_names},
+        comm=comm_steps,
+        channels=chans,
         dt=dt,
+        error_sum=series["acc:err_sum"],
+        error_max=float(series["acc:err_max"]),
+        comm_mean=series["acc:comm_sum"] / steps,
+        comm_max=int(series["acc:comm_max"]),
+        messages=series["messages"],
+        message_bytes=int(getattr(controller, "message_bytes", 0)),
+        channel_range={
+            name: (float(series[f"acc:min:{name}"]), float(series[f"acc:max:{name}"]))
+            for name in channel_names
+        },
+        neighbours=_neighbour_meta(plant, controller, series),
+        n=N,
     )
 
 
@@ -249,6 +322,13 @@ class _Loop:
     body: Callable[[Any, Array], tuple[Any, dict[str, Array]]]
     run: Any
     cache: dict[int, Any]
+    reductions: Callable[[Any], dict[str, Array]]
+
+
+def _model_cells(controller: AbstractController) -> Any:
+    model = getattr(controller, "model", None)
+    cpl = getattr(model, "coupling", None)
+    return None if cpl is None else cpl.neighbours
 
 
 def _compose(
@@ -264,78 +344,205 @@ def _compose(
     _, _, field_p = plant.maps()
     P = plant.params
     sensors = build_flat_outputs(plant.subsystem, plant.coupling, q) if q else None
-    domain = plant.coupling.in_domain if plant.coupling is not None else None
+    cpl = plant.coupling
+    cells = None if cpl is None else cpl.neighbours
     sub = plant.subsystem
     region = jax.vmap(sub.in_region, in_axes=(0, 0, None if P is None else 0))
+    fbar = jax.vmap(sub.vector_field, in_axes=(0, 0, None if P is None else 0))
+    N = plant.n
+    series = bool(rec.series)
 
-    def field(X: Array, U: Array) -> Array:
-        return field_p(X, U, P, None)
-
-    def observe(X: Array) -> Observation:
-        return Observation(X, None if sensors is None else sensors(X, P))
+    def observe(X: Array, nb: Neighbours | None) -> Observation:
+        return Observation(X, None if sensors is None else sensors(X, P, nb))
 
     def init(X0: Array) -> Any:
-        return (X0, controller.init(observe(X0), dt))
+        pc = None if cells is None else cache_init(cells, X0[:, 0])
+        nb = None if pc is None else pc.nb
+        acc: dict[str, Array] = {
+            "err_sum": jnp.zeros(N),
+            "err_max": jnp.asarray(0.0),
+            "comm_sum": jnp.zeros(N),
+            "comm_max": jnp.asarray(0, jnp.int32),
+            "fail": jnp.full((len(CHECKS), 2), _NEVER, jnp.int32),
+            "move": jnp.asarray(0.0),
+        }
+        for name in channels:
+            acc[f"min:{name}"] = jnp.asarray(jnp.inf)
+            acc[f"max:{name}"] = jnp.asarray(-jnp.inf)
+        return (X0, controller.init(observe(X0, nb), dt), pc, acc)
+
+    def first(fail: Array, row: int, k: Array, bad: Array) -> Array:
+        hit = jnp.any(bad) & (fail[row, 0] == _NEVER)
+        new = jnp.stack([k, jnp.argmax(bad)]).astype(jnp.int32)
+        return fail.at[row].set(jnp.where(hit, new, fail[row]))
 
     def body(carry: Any, k: Array) -> tuple[Any, dict[str, Array]]:
-        X, c = carry
-        obs = observe(X)
-        U, c, _ = controller.step(c, k * dt, obs, reference(k * dt))
+        X, c, pc, acc = carry
+        if pc is not None:
+            assert cells is not None
+            # Valid through this step if nobody ends it beyond skin/2: leave room for twice the
+            # last step's move (checked after the step by mark_stale).
+            pc = cache_update(cells, pc, X[:, 0], cells.skin / 2 - 2.0 * acc["move"])
+        nb = None if pc is None else pc.nb
+        obs = observe(X, nb)
+        U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
+
+        def field(Y: Array, W: Array) -> Array:
+            if nb is None or cpl is None:
+                return field_p(Y, W, P, None, nb)
+            # Not under jet: the coupling may be summed block by block (cache-sized).
+            return fbar(Y, W, P) + cpl.blocked_delta(Y, nb, P)
+
         Xn = rk4_step(field, X, U, dt)
-        out: dict[str, Array] = {"y": Xn[:, 0], "U": U}
-        if rec.states:
-            out["X"] = Xn
-        if rec.comm:
-            G = controller.communication_graph(obs)
-            if G is not None:
-                out["graph"] = G
-        for name, ch in channels.items():
-            out[f"ch:{name}"] = ch(Xn, U)
+        if pc is not None:
+            assert cells is not None
+            pc = mark_stale(cells, pc, Xn[:, 0])
+        y_ref = reference((k + 1) * dt)[0][:, 0]
+        err = jnp.linalg.norm(Xn[:, 0] - y_ref, axis=-1)
+        comm = info.get("comm", jnp.zeros(N, jnp.int32))
         ok = jnp.all(jnp.isfinite(Xn), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
-        out["finite"] = ok
-        out["domain"] = domain(Xn, P) if domain is not None else jnp.ones(Xn.shape[0], bool)
-        out["region"] = region(Xn, U, P)
-        return (Xn, c), out
+        dom = cpl.in_domain(Xn, P, nb) if cpl is not None and cpl.has_domain else ok | True
+        valid = info.get("valid", ok | True)
+        fail = acc["fail"]
+        fail = first(fail, 0, k, ~dom & ok)
+        fail = first(fail, 1, k, ~ok)
+        fail = first(fail, 2, k, ~region(Xn, U, P) & ok)
+        fail = first(fail, 3, k, ~valid)
+        new_acc = {
+            "err_sum": acc["err_sum"] + jnp.where(ok, err, 0.0),
+            "err_max": jnp.maximum(acc["err_max"], jnp.max(jnp.where(ok, err, 0.0))),
+            "comm_sum": acc["comm_sum"] + comm,
+            "comm_max": jnp.maximum(acc["comm_max"], jnp.max(comm)).astype(jnp.int32),
+            "fail": fail,
+            "move": jnp.max(jnp.linalg.norm(Xn[:, 0] - X[:, 0], axis=-1)),
+        }
+        out: dict[str, Array] = {"messages": jnp.sum(comm)}
+        for name, ch in channels.items():
+            v = ch(Xn, U)
+            new_acc[f"min:{name}"] = jnp.minimum(acc[f"min:{name}"], jnp.min(v))
+            new_acc[f"max:{name}"] = jnp.maximum(acc[f"max:{name}"], jnp.max(v))
+            if series:
+                out[f"ch:{name}"] = v
+        if series:
+            out["y"] = Xn[:, 0]
+            out["U"] = U
+            if rec.states:
+                out["X"] = Xn
+            if rec.comm:
+                out["comm"] = comm
+        return (Xn, c, pc, new_acc), out
+
+    def reductions(carry: Any) -> dict[str, Array]:
+        _, c, pc, acc = carry
+        red = {f"acc:{k}": v for k, v in acc.items()}
+        if pc is not None:
+            red["nb:plant"] = jnp.concatenate([pc.worst, pc.builds[None]])
+        mc = getattr(c, "neighbours", None)
+        if mc is not None:
+            red["nb:model"] = jnp.concatenate([mc.worst, mc.builds[None]])
+        return red
 
     run = jax.jit(lambda carry, ks: jax.lax.scan(body, carry, ks))
-    return _Loop(init=init, body=body, run=run, cache={})
+    return _Loop(init=init, body=body, run=run, cache={}, reductions=reductions)
 
 
-def _check_run(plant: Network, series: dict[str, np.ndarray], ts: np.ndarray) -> None:
-    """Raise at the first step that left the plant's valid region, in time order.
+def _lists(plant: Network, controller: AbstractController) -> list[tuple[str, str, Any]]:
+    """(series key, coupling name, CellList) of every neighbour list in the loop."""
+    out = []
+    if plant.coupling is not None and plant.coupling.neighbours is not None:
+        out.append(("nb:plant", plant.coupling.name, plant.coupling.neighbours))
+    cells = _model_cells(controller)
+    if cells is not None:
+        model = controller.model  # type: ignore[attr-defined]
+        out.append(("nb:model", f"controller model {model.coupling.name}", cells))
+    return out
+
+
+def _neighbour_meta(
+    plant: Network, controller: AbstractController, series: Mapping[str, np.ndarray]
+) -> dict[str, Any]:
+    meta = {}
+    for key, name, cells in _lists(plant, controller):
+        w = series[key]
+        meta[key.split(":")[1]] = {
+            "coupling": name,
+            "capacity": cells.capacity,
+            "cell_capacity": cells.cell_capacity,
+            "skin": cells.skin,
+            "edge_capacity": cells.edge_capacity,
+            "most_neighbours": int(w[0]),
+            "fullest_cell": int(w[1]),
+            "most_edges": int(w[2]),
+            "builds": int(w[4]),
+        }
+    return meta
+
+
+def _check_capacity(
+    plant: Network, controller: AbstractController, series: Mapping[str, np.ndarray]
+) -> None:
+    """Raise :class:`CapacityError` if any neighbour list dropped a candidate during the run."""
+    needed: dict[str, tuple[int, int, int, bool]] = {}
+    words = []
+    for key, name, cells in _lists(plant, controller):
+        w = np.asarray(series[key])
+        most, cell, total, stale = int(w[0]), int(w[1]), int(w[2]), bool(w[3])
+        E = cells.edge_capacity
+        if most > cells.capacity or cell > cells.cell_capacity or stale or (E and total > E):
+            needed[key.split(":")[1]] = (most, cell, total, stale)
+            what = []
+            if most > cells.capacity:
+                what.append(f"capacity {most} (had {cells.capacity})")
+            if cell > cells.cell_capacity:
+                what.append(f"cell_capacity {cell} (had {cells.cell_capacity})")
+            if E is not None and total > E:
+                what.append(f"edge_capacity {total} (had {E})")
+            if stale:
+                what.append(f"a skin larger than {cells.skin:g} (a list was used beyond it)")
+            words.append(f"{name} needed {' and '.join(what)}")
+    if needed:
+        raise CapacityError(
+            "neighbour list overflow, the run is invalid (a dropped neighbour is a wrong "
+            f"controller): {'; '.join(words)}",
+            needed,
+        )
+
+
+def _check_run(
+    plant: Network, controller: AbstractController, series: dict[str, np.ndarray], ts: np.ndarray
+) -> None:
+    """Raise at the first step that failed a check, in time order.
 
     Leaving the coupling's domain (e.g. vehicles meeting in altitude under downwash) usually
     causes the divergence that follows, so at the same step it is named first.
     """
-    finite, domain, region = series["finite"], series["domain"], series["region"]
-    K = finite.shape[0]
-    first = {
-        name: (int(np.argmax(bad.any(axis=1))) if bad.any() else K)
-        for name, bad in (
-            ("domain", ~domain & finite),
-            ("finite", ~finite),
-            ("region", ~region & finite),
-        )
-    }
-    name = min(first, key=lambda n: (first[n], ("domain", "finite", "region").index(n)))
-    k = first[name]
-    if k == K:
+    fail = np.asarray(series["acc:fail"])
+    ks = fail[:, 0]
+    if (ks == _NEVER).all():
         return
+    row = int(np.lexsort((np.arange(len(CHECKS)), ks))[0])
+    k, i = int(fail[row, 0]), int(fail[row, 1])
+    name = CHECKS[row]
     sub, cpl = plant.subsystem, plant.coupling
     if name == "domain":
-        i = int(np.flatnonzero(~domain[k])[0])
         assert cpl is not None
         raise SingularityError(
             f"{sub.name} i={i} left the domain of {cpl.name} at t={ts[k]:.2f} s: "
             f"{cpl.domain_help or 'domain(X) is False there'}"
         )
     if name == "finite":
-        i = int(np.flatnonzero(~finite[k])[0])
         raise NonFiniteError(
             f"simulation diverged: {sub.name} i={i} is non-finite at t={ts[k]:.2f} s"
         )
-    i = int(np.flatnonzero(~region[k])[0])
+    if name == "region":
+        raise SingularityError(
+            f"{sub.name} i={i} left its region at t={ts[k]:.2f} s: "
+            f"{sub.region_help or 'region is False there'}"
+        )
+    model = controller.model  # type: ignore[attr-defined]
     raise SingularityError(
-        f"{sub.name} i={i} left its region at t={ts[k]:.2f} s: "
-        f"{sub.region_help or 'region is False there'}"
+        f"the controller's model {model.coupling.name} lost its acyclic order at "
+        f"t={k * (ts[0]):.2f} s: {sub.name} i={i} is acted on by a vehicle that comes later in "
+        "the index order (a lower-triangular model needs every interacting pair in index "
+        "order; use a model that needs no order, e.g. the approximate one)"
     )

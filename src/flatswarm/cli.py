@@ -237,7 +237,28 @@ _SIM_FIELDS = {
     "rho": "rho",
     "measurement": "measurement",
     "torque": "torque",
+    "columns": "columns",
+    "spacing": "spacing",
+    "column_spacing": "column_spacing",
+    "stagger": "stagger",
+    "plant_reach": "plant_reach",
+    "capacity": "capacity",
 }
+
+
+def _reach(values: list[str]) -> str | tuple[float, float]:
+    """``--plant-reach``: all, auto, or two numbers R_x R_y."""
+    if len(values) == 1 and values[0] in ("all", "auto"):
+        return values[0]
+    if len(values) != 2:
+        raise FlatswarmError(
+            f"argument --plant-reach: expected 'all', 'auto' or two numbers RX RY, got "
+            f"{' '.join(_q(v) for v in values[:3])}"
+        )
+    try:
+        return (_finite(values[0]), _finite(values[1]))
+    except argparse.ArgumentTypeError as exc:
+        raise FlatswarmError(f"argument --plant-reach: {exc}") from None
 
 
 #: Estimated run time [s] above which ``simulate`` shows a progress bar on stderr.
@@ -251,13 +272,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     for opt, fld in _SIM_FIELDS.items():
         v = getattr(args, opt)
         if v is not None and v is not False:
-            given[fld] = tuple(v) if opt == "cutoff" else v
+            if opt == "cutoff":
+                v = tuple(v)
+            elif opt == "plant_reach":
+                v = _reach(v)
+            given[fld] = v
     if args.scenario is not None:
         sc = Scenario.from_toml(args.scenario, **given)
     else:
         sc = Scenario(**given)
     progress = None
-    if sc.estimate().seconds > PROGRESS_AFTER_S:  # a long run reports its progress on stderr
+    # A long run reports its progress on stderr, when that is a terminal: a log or a pipe gets
+    # only the one-line outcome.
+    if sc.estimate().seconds > PROGRESS_AFTER_S and _isatty(sys.stderr):
         from tqdm import tqdm
 
         bar = tqdm(total=sc.steps, desc="simulate", unit="step", file=sys.stderr)
@@ -265,10 +292,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
+    import time
+
+    start = time.perf_counter()
+    kwargs: dict[str, Any] = {}
+    if progress is not None:
+        kwargs["progress"] = progress
+    if args.record:
+        kwargs["record"] = True
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # the run's checks report instead
-            res = simulate(sc) if progress is None else simulate(sc, progress=progress)
+            res = simulate(sc, **kwargs)
         if progress is not None:
             bar.close()
     except FlatswarmError as exc:  # valid input, but the run left the model's domain
@@ -276,7 +311,20 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             _out(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
         _say(f"flatswarm: run failed: {exc}")
         return 3
+    wall = time.perf_counter() - start
     summary = res.summary()
+    timing = res.result.timing
+    vs = sc.vehicles * sc.steps
+    summary["wall_s"] = {
+        "run": timing.get("run_s", 0.0), "compile": timing.get("compile_s", 0.0), "total": wall,
+    }  # fmt: skip
+    summary["us_per_vehicle_step"] = 1e6 * timing.get("run_s", 0.0) / vs
+    summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
+    if args.out is not None:
+        out = _output_folder(args.out)
+        res.save(out / "result.json")
+        if res.result.has_series:
+            res.plot(out / "result.png")
     if args.json:
         _out(json.dumps(summary))
     else:
@@ -286,6 +334,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"mean communication set = {res.mean_comm_set:.2f}"
         )
     return 0
+
+
+def _isatty(stream: TextIO) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -330,6 +385,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--measurement", choices=("model", "sensor"),
                      help="flat-state measurement (default model)")  # fmt: skip
     sim.add_argument("--torque", action="store_true", help="apply the downwash drag torque")
+    sim.add_argument("--columns", type=int, help="columns C of the formation (default 1)")
+    sim.add_argument("--spacing", type=_finite, help="layer spacing [m] (default 1)")
+    sim.add_argument("--column-spacing", type=_finite, help="column spacing [m] (default 1)")
+    sim.add_argument("--stagger", type=_finite,
+                     help="altitude step between columns [m] (default 0.01)")  # fmt: skip
+    sim.add_argument("--plant-reach", nargs="+", metavar="RX_RY",
+                     help="plant downwash range: all, auto (default) or RX RY [m]")  # fmt: skip
+    sim.add_argument(
+        "--capacity",
+        type=int,
+        help="fixed neighbour-list capacity (default: sized, rerun on overflow)",
+    )
+    sim.add_argument("--record", action="store_true",
+                     help="keep the full time series (default: only when small)")  # fmt: skip
+    sim.add_argument("--out", help="folder for result.json (and result.png with series)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on the last line")
     sim.add_argument("--scenario", help="TOML file with the same fields (options override it)")
     sim.set_defaults(run=_cmd_simulate)

@@ -22,6 +22,7 @@ import numpy as np
 from .. import _graph
 from .._coupling import Coupling
 from .._errors import FlatswarmError, ShapeError, StructureError
+from .._neighbours import NeighbourCache, Neighbours, cache_init, cache_update
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
 from ._gain import as_gain
@@ -37,10 +38,13 @@ class ControllerState(NamedTuple):
     Attributes:
         measurement: the measurement's own state (an observer's estimates, or None).
         dt: the control period [s].
+        neighbours: the model's neighbour list (a :class:`NeighbourCache`, rebuilt when stale),
+            or None for a model summed over all pairs.
     """
 
     measurement: Any
     dt: Array
+    neighbours: NeighbourCache | None = None
 
 
 class AgentView(NamedTuple):
@@ -82,13 +86,10 @@ class AbstractController(ABC):
     ) -> tuple[JointInput, Any, dict[str, Array]]:
         """(U (N, m), new state, info) at time t."""
 
-    def communication_graph(self, obs: Observation) -> Array | None:
-        """Graph (N, N) whose information sets define who talks to whom; None if nobody does."""
-        return None
-
-    def comm_sizes(self, graphs: np.ndarray) -> np.ndarray:
-        """Size of each agent's communication set at each step, (K, N), from recorded graphs."""
-        return np.zeros(graphs.shape[:2], dtype=np.int64)
+    @property
+    def message_bytes(self) -> int:
+        """Bytes of one message of Algorithm 1 (0: the controller sends none)."""
+        return 0
 
 
 def _gather(P: Any, idx: Array) -> Any:
@@ -150,53 +151,77 @@ class FlatnessController(AbstractController):
         assert self.measurement is not None
         return self.measurement
 
-    def flat_map(self, X: Array) -> FlatState:
+    def flat_map(self, X: Array, nb: Neighbours | None = None) -> FlatState:
         """Λ of this controller's model: X (N, r, m) -> Z (N, r, m)."""
-        return self._fns["s2f"](X, None, self.model.params, None)[0]
+        return self._fns["s2f"](X, None, self.model.params, None, nb)[0]
+
+    @property
+    def message_bytes(self) -> int:
+        """One (z^j, v^j) message: r·m + m float64 values, plus sender id and tick (int32)."""
+        if self.model.coupling is None:
+            return 0
+        r, m = self.model.r, self.model.m
+        return 8 * (r * m + m) + 8
 
     def init(self, obs: Observation, dt: float) -> ControllerState:
         """Initial state (the measurement's); checks the measurement fits this model and dt."""
         check = getattr(self.meas, "check", None)
         if check is not None:
             check(self.model.r, float(dt))
-        return ControllerState(self.meas.init(obs, self.flat_map, dt), jnp.asarray(dt, float))
+        cpl = self.model.coupling
+        cache = None
+        if cpl is not None and cpl.neighbours is not None:
+            cache = cache_init(cpl.neighbours, obs.X[:, 0])
+        nb = None if cache is None else cache.nb
+        meas = self.meas.init(obs, lambda X: self.flat_map(X, nb), dt)
+        return ControllerState(meas, jnp.asarray(dt, float), cache)
 
     def virtual_inputs(self, Z: FlatState, reference: ReferenceValue) -> VirtualInput:
         """v^i = v_ref − K (z^i − z_ref) for every agent, (N, m)."""
         Zr, Vr = reference
         return jax.vmap(self.agent_virtual_input)(Z, Zr, Vr)
 
-    def inputs(self, Z: FlatState, V: VirtualInput) -> JointInput:
+    def inputs(self, Z: FlatState, V: VirtualInput, nb: Neighbours | None = None) -> JointInput:
         """U = Ψ(Z, V) of the model for the whole network, (N, m)."""
-        return self._fns["f2s"](Z, V, self.model.params, None)[1]
+        return self._fns["f2s"](Z, V, self.model.params, None, nb)[1]
 
     def step(
         self, state: ControllerState, t: Array, obs: Observation, reference: ReferenceValue
     ) -> tuple[JointInput, ControllerState, dict[str, Array]]:
-        """One control instant: measure, feed back in flat space, evaluate Ψ."""
-        Z = self.meas.flat_state(state.measurement, obs, self.flat_map)
+        """One control instant: measure, feed back in flat space, evaluate Ψ.
+
+        ``info`` holds Z, V, ``comm`` (each agent's |S^i_{r+1} \\ {i}|, from the neighbour
+        lists: no (N, N) array) and ``valid`` (False where the model's acyclic order is broken).
+        """
+        cache = state.neighbours
+        cpl = self.model.coupling
+        if cache is not None:
+            assert cpl is not None and cpl.neighbours is not None
+            cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
+        nb = None if cache is None else cache.nb
+        Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
         V = self.virtual_inputs(Z, reference)
-        U = self.inputs(Z, V)
-        new = ControllerState(self.meas.update(state.measurement, obs, V, state.dt), state.dt)
-        return U, new, {"Z": Z, "V": V}
+        U = self.inputs(Z, V, nb)
+        meas = self.meas.update(state.measurement, obs, V, state.dt)
+        info = {"Z": Z, "V": V, **self.comm_info(obs.X, nb)}
+        return U, ControllerState(meas, state.dt, cache), info
 
-    def communication_graph(self, obs: Observation) -> Array | None:
-        """The model's coupling graph at the observed state (None for Nominal)."""
-        cpl = self.model.coupling
-        return None if cpl is None else cpl.adjacency_pure(obs.X, self.model.params)
-
-    def comm_sizes(self, graphs: np.ndarray) -> np.ndarray:
-        """|S^i_{r+1} \\ {i}| at each recorded step from the model graphs (K, N, N) -> (K, N)."""
-        cpl = self.model.coupling
+    def comm_info(self, X: Array, nb: Neighbours | None = None) -> dict[str, Array]:
+        """``comm`` (N,) int32 and ``valid`` (N,) bool at X, on the model's neighbour lists."""
+        cpl, P, N = self.model.coupling, self.model.params, self.model.n
         if cpl is None:
-            return np.zeros(graphs.shape[:2], dtype=np.int64)
-        r = self.model.r
-        reads = cpl.read_map(r)
-        out = np.empty(graphs.shape[:2], dtype=np.int64)
-        for k, A in enumerate(graphs):
-            S = _graph.information_sets(np.asarray(A), r, reads, cpl.structure)[-1]
-            out[k] = S.sum(axis=1) - 1
-        return out
+            return {"comm": jnp.zeros(N, jnp.int32), "valid": jnp.ones(N, bool)}
+        valid = cpl.order_ok(X, nb, P)
+        if not cpl.is_pairwise:
+            return {"valid": valid}
+        if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
+            return {"valid": valid}
+        struct = cpl.structure_of(X, nb)
+        sizes, _ = _graph.set_sizes(
+            struct.idx, cpl.edges(X, struct, P), self.model.r, cpl.read_map(self.model.r),
+            cpl.structure,
+        )  # fmt: skip
+        return {"comm": sizes - 1, "valid": valid}
 
     # -- one agent ------------------------------------------------------------------------
     def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:
@@ -234,7 +259,7 @@ class FlatnessController(AbstractController):
         (:meth:`jitted_agent_input`) and call it with any membership of the same capacity.
         """
         z, v, mask, slot, P, _ = self._local(view)
-        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None)
+        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None, None)
         return U[slot]
 
     def agent_flat_state(self, view: AgentView) -> Array:
@@ -244,7 +269,7 @@ class FlatnessController(AbstractController):
         that Λ^i reads (e.g. its ancestors under exact downwash).
         """
         x, _, mask, slot, P, _ = self._local(view._replace(v=jnp.zeros(view.z.shape[::2])))
-        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None)
+        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None, None)
         return Z[slot]
 
     def jitted_agent_input(self) -> Callable[[AgentView], Array]:

@@ -41,6 +41,16 @@ MAX_RHO = 2e4
 MAX_TRAVEL = 1e5
 #: Relative tolerance of "dt divides duration".
 DIVIDE_RTOL = 1e-9
+#: Largest N whose plant sums downwash over all pairs by default (``plant_reach = "auto"``).
+ALL_PAIRS_MAX = 256
+#: Reach (R_x, R_y) [m] of the truncated plant downwash when ``plant_reach = "auto"`` and
+#: N > ``ALL_PAIRS_MAX``: full force within (2.25, 4.25) m, tapered to zero at the reach; at most
+#: 0.0093 N dropped per pair at hover (downwash_tail_bound). In the 2 m grid it keeps the next
+#: columns and two layers above: the near field, not the 1/δy² far field (README).
+DEFAULT_REACH = (2.75, 4.75)
+#: Most columns (and the most neighbour capacity) a scenario may ask for.
+MAX_COLUMNS = 10**6
+MAX_CAPACITY = 4096
 
 # (low, high, low end open): every number has a finite range.
 _RANGES: dict[str, tuple[float, float, bool]] = {
@@ -50,6 +60,9 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "dt": (1e-6, 1.0, False),  # s
     "rho": (0.0, MAX_RHO, False),  # kg/m³
     "spacing": (0.0, 1e3, False),  # m
+    "column_spacing": (0.0, 1e3, False),  # m
+    "stagger": (0.0, 1e3, False),  # m
+    "plant_reach": (0.0, 1e4, True),  # m
     "altitudes": (-1e4, 1e4, False),  # m
     "observer_bandwidth": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt with the sensor measurement
     "lqr_q": (*LQR_WEIGHT_RANGE, False),
@@ -139,8 +152,11 @@ class Scenario:
     """Crossing formations of planar quadrotors under downwash.
 
     Attributes:
-        vehicles: N ≥ 1. Vehicle i (0-based) flies at altitude ``spacing·(N − i)`` [m]; odd and even
-            (1-based) indices form the two groups that cross at x = 0, t = duration/2.
+        vehicles: N ≥ 1, in ``columns`` C ≥ 1 (default 1: one stack). Vehicle i (0-based) sits
+            in layer l = i // C and column c = i % C of L = ceil(N / C) layers, at altitude
+            ``spacing·(L − l) − stagger·c`` and x = σ_l·(vT/2 − v t) + ``column_spacing``·(c −
+            (C−1)/2), σ_l = (−1)^(l+1): alternate layers cross at x = 0, t = duration/2, and no
+            two vehicles of one layer ever meet. With C = 1 this is the paper's stack.
         controller: "exact", "approximate" or "nominal" (Algorithm 1 with that coupling model).
         measurement: "model" (flat state rebuilt through the controller's own coupling model, the
             paper's reading) or "sensor" (true acceleration plus a Luenberger observer for jerk).
@@ -149,8 +165,17 @@ class Scenario:
             dt: RK4 step τ and control period [s] in [1e-6, 1], dividing T into whole steps.
         rho: air density [kg/m³] in [0, ``MAX_RHO``] (default 1.0, see README);
             torque: apply the drag torque τ_D.
-        spacing: vertical spacing [m] in [0, 1000]; altitudes: explicit altitudes [m], one per
+        spacing: layer spacing [m] in [0, 1000]; column_spacing: [m] in [0, 1000] (default 1);
+            stagger: altitude step between the columns of a layer [m] (default 0.01, so that the
+            index order is the altitude order); altitudes: explicit altitudes [m], one per
             vehicle, each in [-1e4, 1e4].
+        plant_reach: the plant's downwash range: "all" (every vehicle above, the paper's), a
+            pair (R_x, R_y) [m] truncating it to |δx| < R_x, 0 < δy < R_y (at most
+            ``downwash_tail_bound`` neglected per pair), or "auto" (default): "all" for
+            N ≤ ``ALL_PAIRS_MAX``, else ``DEFAULT_REACH``. A truncated plant, and the
+            approximate model above ``ALL_PAIRS_MAX``, sum over neighbour lists.
+        capacity: neighbour-list capacity K; None (default) sizes it from the reference and
+            reruns with a larger one on overflow; an integer fixes it (overflow is an error).
         observer_bandwidth: double pole of the jerk observer [rad/s] in (0, 1e6]; with the sensor
             measurement also ≤ 1/dt (the observer is integrated by explicit Euler).
         lqr_q, lqr_r: flat-space LQR weights, Q = q·I, R = r·I, each in ``LQR_WEIGHT_RANGE``.
@@ -173,12 +198,50 @@ class Scenario:
     observer_bandwidth: float = 20.0
     lqr_q: float = 100.0
     lqr_r: float = 1.0
+    columns: int = 1
+    column_spacing: float = 1.0
+    stagger: float = 0.01
+    plant_reach: str | tuple[float, float] = "auto"
+    capacity: int | None = None
 
     def __post_init__(self) -> None:
         n = self.vehicles
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise FlatswarmError(
                 f"scenario field 'vehicles' must be an integer >= 1, got {quote(n)}"
+            )
+        c = self.columns
+        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_COLUMNS:
+            raise FlatswarmError(
+                f"scenario field 'columns' must be an integer in [1, {MAX_COLUMNS}], got {quote(c)}"
+            )
+        k = self.capacity
+        if k is not None and (
+            isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_CAPACITY
+        ):
+            raise FlatswarmError(
+                f"scenario field 'capacity' must be an integer in [1, {MAX_CAPACITY}] (or absent "
+                f"for automatic), got {quote(k)}"
+            )
+        reach = self.plant_reach
+        if isinstance(reach, str):
+            if reach not in ("auto", "all"):
+                raise FlatswarmError(
+                    'scenario field \'plant_reach\' must be "auto", "all" or two numbers '
+                    f"[R_x, R_y], got {quote(reach)}"
+                )
+        elif isinstance(reach, (tuple, list)) and len(reach) == 2:
+            rr = tuple(_number("plant_reach", v) for v in reach)
+            if rr[0] <= 0.65 or rr[1] <= 0.5:
+                raise FlatswarmError(
+                    f"scenario field 'plant_reach': [R_x, R_y] must exceed [0.65, 0.5] m (half a "
+                    f"vehicle plus the 0.5 m taper), got {quote(reach)}"
+                )
+            object.__setattr__(self, "plant_reach", rr)
+        else:
+            raise FlatswarmError(
+                'scenario field \'plant_reach\' must be "auto", "all" or two numbers '
+                f"[R_x, R_y], got {quote(reach)}"
             )
         if not isinstance(self.controller, str) or self.controller not in CONTROLLERS:
             raise FlatswarmError(
@@ -197,6 +260,7 @@ class Scenario:
         object.__setattr__(self, "cutoff", tuple(_number("cutoff", c) for c in self.cutoff))
         for name in (
             "speed", "duration", "dt", "rho", "spacing", "observer_bandwidth", "lqr_q", "lqr_r",
+            "column_spacing", "stagger",
         ):  # fmt: skip
             object.__setattr__(self, name, _number(name, getattr(self, name)))
         if not isinstance(self.torque, bool):
@@ -259,6 +323,21 @@ class Scenario:
             )
 
     def _check_altitudes(self) -> None:
+        C = self.columns
+        if C > 1 and self.altitudes is None:
+            if self.stagger * (C - 1) >= self.spacing:
+                raise FlatswarmError(
+                    f"scenario fields 'stagger' ({quote(self.stagger)}) and 'spacing' "
+                    f"({quote(self.spacing)}): the columns of a layer span stagger·(C−1) = "
+                    f"{self.stagger * (C - 1):.6g} m, which must stay below the layer spacing"
+                )
+            if self.column_spacing <= 0.3:
+                raise FlatswarmError(
+                    f"scenario field 'column_spacing' ({quote(self.column_spacing)}) must exceed "
+                    "a vehicle's footprint (0.3 m) with several columns: vehicles of one layer "
+                    "would meet"
+                )
+            return
         alts = self.altitude_list()
         field = "altitudes" if self.altitudes is not None else "spacing"
         for i in range(1, len(alts)):
@@ -273,12 +352,28 @@ class Scenario:
                     "must be the altitude order (highest first) for the lower-triangular coupling"
                 )
 
+    @property
+    def layers(self) -> int:
+        """L = ceil(N / C)."""
+        return -(-self.vehicles // self.columns)
+
     def altitude_list(self) -> list[float]:
         """Reference altitude of each vehicle [m]."""
         if self.altitudes is not None:
             return list(self.altitudes)
-        n = self.vehicles
-        return [self.spacing * (n - i) for i in range(n)]
+        n, C, L = self.vehicles, self.columns, self.layers
+        if C == 1:
+            return [self.spacing * (n - i) for i in range(n)]
+        return [self.spacing * (L - i // C) - self.stagger * (i % C) for i in range(n)]
+
+    def reach(self) -> tuple[float, float] | None:
+        """The plant's downwash reach (R_x, R_y) [m], or None for all pairs."""
+        if self.plant_reach == "all":
+            return None
+        if self.plant_reach == "auto":
+            return None if self.vehicles <= ALL_PAIRS_MAX else DEFAULT_REACH
+        assert isinstance(self.plant_reach, tuple)
+        return (float(self.plant_reach[0]), float(self.plant_reach[1]))
 
     @property
     def steps(self) -> int:
@@ -288,20 +383,24 @@ class Scenario:
     def estimate(self) -> Estimate:
         """Rough cost of simulating this scenario: steps, memory [bytes] and time [s].
 
-        Memory: every step records the states X (N, 4, 2), inputs U (N, 2), references (N, 2) and
-        downwash (N,) as float64, a boolean graph (N, N) and a domain flag (N,), so
-        ``steps · (13·8·N + N² + N)`` bytes, plus a working set of about ``64·N²`` bytes for the
-        all-pairs downwash. Time: about 5 µs per vehicle-step plus 10 ns · N² per step, an order of
-        magnitude from the CPU benchmarks only (compilation not included). Cheap: nothing of size
-        N is built, so it can refuse N = 10⁹ at once.
+        Memory: a working set of about 4 KiB per vehicle for the loop and its neighbour lists,
+        plus ``64·N²`` bytes where downwash is summed over all pairs; the series (states, inputs,
+        references, two channels, 15·8 bytes per vehicle-step) are kept only while they fit
+        ``SERIES_AUTO_BYTES``. Time: about 3 µs per vehicle-step plus 10 ns · N² per step for
+        all pairs, an order of magnitude from the CPU benchmarks only (compilation not
+        included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
         """
+        from .._simulator import SERIES_AUTO_BYTES
+
         try:
             n = float(self.vehicles)
         except OverflowError:
             n = math.inf
         k = self.steps
-        memory = k * (13 * 8 * n + n * n + n) + 64 * n * n
-        seconds = k * (5e-6 * n + 1e-8 * n * n)
+        pairs = n * n if self.reach() is None else 0.0
+        series = k * 15 * 8 * n
+        memory = 4096 * n + 64 * pairs + (series if series <= SERIES_AUTO_BYTES else 0)
+        seconds = k * (3e-6 * n + 1e-8 * pairs)
         return Estimate(steps=k, memory_bytes=memory, seconds=seconds)
 
     def with_(self, **changes: Any) -> Scenario:
@@ -312,6 +411,8 @@ class Scenario:
         """Plain dict for JSON."""
         d = asdict(self)
         d["cutoff"] = list(self.cutoff)
+        if isinstance(self.plant_reach, tuple):
+            d["plant_reach"] = list(self.plant_reach)
         if self.altitudes is not None:
             d["altitudes"] = list(self.altitudes)
         return d
@@ -352,7 +453,7 @@ class Scenario:
                 f"scenario file {name}: unknown field(s) {shown}{more}; "
                 f"known: {', '.join(sorted(known))}"
             )
-        for key in ("cutoff", "altitudes"):
+        for key in ("cutoff", "altitudes", "plant_reach"):
             if key in data and isinstance(data[key], list):
                 data[key] = tuple(data[key])
         data.update(overrides)

@@ -8,8 +8,9 @@ in ``systems``, not in the core.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._coupling import Coupling
+from .._neighbours import CapacityError
 from .._network import Network
 from .._result import SimulationResult
 from .._simulator import Record, finish, rollout
@@ -25,18 +27,21 @@ from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import AccelerometerObserver, FlatnessController, LQRWeights, ModelBased
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
-from ._scenario import Scenario
+from ._scenario import ALL_PAIRS_MAX, Scenario
 
 
 def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
-    """Flat reference of the paper: p_ref,1 = (−1)^i (vT/2 − v t) (1-based i), constant altitude."""
-    n = sc.vehicles
-    sign = jnp.asarray((-1.0) ** np.arange(1, n + 1))
+    """Flat reference: p_ref,1 = σ_l (vT/2 − v t) + column offset, constant altitude (see
+    :class:`Scenario`; with one column, the paper's (−1)^i (vT/2 − v t), 1-based i)."""
+    n, C = sc.vehicles, sc.columns
+    layer, col = np.arange(n) // C, np.arange(n) % C
+    sign = jnp.asarray((-1.0) ** (layer + 1))
+    offset = jnp.asarray(sc.column_spacing * (col - (C - 1) / 2)) if C > 1 else 0.0
     alt = jnp.asarray(sc.altitude_list())
     v, T = sc.speed, sc.duration
 
     def ref(t: Array) -> tuple[Array, Array]:
-        x = sign * (v * T / 2 - v * t)
+        x = sign * (v * T / 2 - v * t) + offset
         p = jnp.stack([x, alt], axis=-1)
         vel = jnp.stack([-sign * v, jnp.zeros(n)], axis=-1)
         zero = jnp.zeros((n, 2))
@@ -45,37 +50,122 @@ def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
     return ref
 
 
-def plant_network(sc: Scenario) -> Network:
-    """The true network: planar quadrotors under exact downwash (drag torque if ``torque``).
+#: Margin on the neighbour counts seen along the reference, for the tracking error.
+CAPACITY_MARGIN = 1.15
+#: Reference instants at which the neighbour lists are sized before a run.
+SIZING_SAMPLES = 5
+#: Most reruns after a neighbour-list overflow.
+MAX_RERUNS = 2
+
+
+@dataclass(frozen=True)
+class Capacities:
+    """Neighbour-list capacities (K, M, E) of the plant and of the controller model."""
+
+    plant: tuple[int, int, int | None] = (16, 8, None)
+    model: tuple[int, int, int | None] = (16, 8, None)
+
+
+def _grow(need: tuple[int, ...]) -> tuple[int, int, int]:
+    K, M, E = (math.ceil(CAPACITY_MARGIN * v) + 1 for v in need[:3])
+    return (K, M, E)
+
+
+def size_capacities(sc: Scenario) -> Capacities:
+    """Capacities from the neighbours seen along the reference (plus a margin), or the
+    scenario's fixed ``capacity``. Cheap next to a run: a few searches of O(N log N)."""
+    if sc.capacity is not None:
+        fixed = (sc.capacity, sc.capacity, None)
+        return Capacities(fixed, fixed)
+    ref = reference(sc)
+    ts = jnp.linspace(0.0, sc.duration, SIZING_SAMPLES)
+    Ys = jax.jit(jax.vmap(lambda t: ref(t)[0][:, 0]))(ts)
+    found = {}
+    big = (64, 64, None)
+    for key, cpl in (("plant", _plant_coupling(sc, big)), ("model", _model(sc, big))):
+        cells = None if cpl is None else cpl.neighbours
+        if cells is None:
+            found[key] = Capacities().plant
+            continue
+        # count and occupancy are true sizes whatever K is; only a cell read to its end needs
+        # a second look with a larger cell capacity.
+        M = 16
+        while True:
+            search = jax.jit(cells.with_capacity(4, M))
+            need = (1, 1, 1)
+            for t in range(SIZING_SAMPLES):
+                nb = search(Ys[t])
+                need = (
+                    max(need[0], int(jnp.max(nb.counts))), max(need[1], int(nb.occupancy)),
+                    max(need[2], int(jnp.sum(nb.counts))),
+                )  # fmt: skip
+            if need[1] <= M or M >= sc.vehicles:
+                break
+            M = min(4 * need[1], sc.vehicles)
+        found[key] = _grow(need)
+    return Capacities(found["plant"], found["model"])
+
+
+def _plant_coupling(sc: Scenario, cap: tuple[int, int, int | None]) -> Coupling:
+    params = load_quadrotor_params(rho=sc.rho)
+    reach = sc.reach()
+    if reach is None:
+        return downwash_coupling(params, mode="exact", torque=sc.torque)
+    return downwash_coupling(
+        params, mode="exact", torque=sc.torque, reach=reach, capacity=cap[0],
+        cell_capacity=cap[1], edge_capacity=cap[2],
+    )  # fmt: skip
+
+
+def _model(sc: Scenario, cap: tuple[int, int, int | None], cutoff: Any = None) -> Coupling | None:
+    if sc.controller == "nominal":
+        return None
+    if sc.controller == "exact":
+        return _plant_coupling(sc, cap)
+    params = load_quadrotor_params(rho=sc.rho)
+    cut = sc.cutoff if cutoff is None else cutoff
+    if sc.vehicles <= ALL_PAIRS_MAX or (cutoff is not None and isinstance(cutoff, jax.Array)):
+        return downwash_coupling(params, mode="approximate", cutoff=cut, torque=sc.torque)
+    return downwash_coupling(
+        params, mode="approximate", cutoff=cut, torque=sc.torque, capacity=cap[0],
+        cell_capacity=cap[1], edge_capacity=cap[2],
+    )  # fmt: skip
+
+
+def plant_network(sc: Scenario, caps: Capacities | None = None) -> Network:
+    """The true network: planar quadrotors under exact downwash (drag torque if ``torque``),
+    summed over all pairs or, with a finite ``plant_reach``, over neighbour lists.
 
     Built unvalidated: the library's quadrotor and downwash declare their structure in full, and
     the test suite validates these very constructions.
     """
     params = load_quadrotor_params(rho=sc.rho)
-    cpl = downwash_coupling(params, mode="exact", torque=sc.torque)
+    cpl = _plant_coupling(sc, (caps or Capacities()).plant)
     return Network(
         planar_quadrotor(params), n=sc.vehicles, coupling=cpl,
         params=vehicle_params(params, sc.vehicles), validate=False,
     )  # fmt: skip
 
 
-def model_coupling(sc: Scenario, cutoff: Array | tuple[float, float]) -> Coupling | None:
-    """The controller's coupling model: the plant's (exact), a cut-off one, or none (nominal)."""
-    if sc.controller == "nominal":
-        return None
-    params = load_quadrotor_params(rho=sc.rho)
-    mode = "exact" if sc.controller == "exact" else "approximate"
-    return downwash_coupling(params, mode=mode, cutoff=cutoff, torque=sc.torque)  # type: ignore[arg-type]
+def model_coupling(
+    sc: Scenario, cutoff: Array | tuple[float, float] | None = None, caps: Capacities | None = None
+) -> Coupling | None:
+    """The controller's coupling model: the plant's (exact), a cut-off one, or none (nominal).
+
+    The approximate model sums over neighbour lists above ``ALL_PAIRS_MAX`` vehicles (its
+    cut-off box is its support); a traced cut-off (a sweep) always sums over all pairs.
+    """
+    return _model(sc, (caps or Capacities()).model, cutoff)
 
 
 def controller(
-    sc: Scenario, cutoff: Array | tuple[float, float] | None = None
+    sc: Scenario, cutoff: Array | tuple[float, float] | None = None, caps: Capacities | None = None
 ) -> FlatnessController:
     """Algorithm 1 with the scenario's model, gains and measurement."""
     params = load_quadrotor_params(rho=sc.rho)
     model = Network(
         planar_quadrotor(params), n=sc.vehicles,
-        coupling=model_coupling(sc, sc.cutoff if cutoff is None else cutoff),
+        coupling=model_coupling(sc, cutoff, caps),
         params=vehicle_params(params, sc.vehicles), validate=False,
     )  # fmt: skip
     meas = (
@@ -102,7 +192,7 @@ def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array],
         return X[:, 2, 0]
 
     def downwash(X: Array, U: Array) -> Array:
-        return cpl.eval(X, P)[:, 1, 1] * P["mass"]
+        return cpl.eval(X, P)[:, 1, 1] * P["mass"]  # a fresh neighbour list, if it has one
 
     return {"thrust": thrust, "downwash": downwash}
 
@@ -127,16 +217,19 @@ class CrossingResult:
     @property
     def positions(self) -> np.ndarray:
         """Positions (K, N, 2) [m]."""
+        assert self.result.outputs is not None, "this run kept no series"
         return self.result.outputs
 
     @property
     def references(self) -> np.ndarray:
         """Reference positions (K, N, 2) [m]."""
+        assert self.result.references is not None, "this run kept no series"
         return self.result.references
 
     @property
     def inputs(self) -> np.ndarray:
         """(T̈ [N/s²], τ [N m]), (K, N, 2)."""
+        assert self.result.inputs is not None, "this run kept no series"
         return self.result.inputs
 
     @property
@@ -189,7 +282,7 @@ class CrossingResult:
     def summary(self) -> dict[str, Any]:
         """Scalars for JSON output."""
         out = self.result.summary()
-        return {**out, "min_thrust": float(self.thrust.min()), "scenario": self.scenario.to_dict()}
+        return {**out, "scenario": self.scenario.to_dict()}
 
     def save(self, path: str | Path) -> Path:
         """Write the summary and every series (states included) to a JSON file."""
@@ -211,14 +304,49 @@ class CrossingResult:
         return out
 
 
-def simulate(sc: Scenario, *, progress: Callable[[int, int], None] | None = None) -> CrossingResult:
-    """Run one closed loop of ``sc``. Deterministic: no randomness enters."""
-    plant = plant_network(sc)
-    res = run_simulation(
-        plant, controller(sc), initial_state(sc, plant), reference(sc),
-        t1=sc.steps * sc.dt, dt=sc.dt, channels=channels(sc, plant), progress=progress,
-    )  # fmt: skip
-    return CrossingResult(sc, res)
+def simulate(
+    sc: Scenario,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    record: Record | bool | None = None,
+    channels_on: bool | None = None,
+    shard: bool | None = None,
+) -> CrossingResult:
+    """Run one closed loop of ``sc``. Deterministic: no randomness enters.
+
+    Neighbour lists are sized along the reference; if one still overflows, the run is redone
+    with the capacity it needed (at most ``MAX_RERUNS`` times; ``result.meta["reruns"]``), or,
+    with a fixed ``capacity``, the :class:`CapacityError` is raised.
+
+    Args:
+        record: as :func:`flatswarm.simulate` (default: series when small).
+        channels_on: record thrust and downwash (default: only when N ≤ ``ALL_PAIRS_MAX``; the
+            downwash channel costs one more coupling evaluation per step).
+        shard: as :func:`flatswarm.simulate` (default: over all devices when there are several).
+    """
+    caps = size_capacities(sc)
+    with_channels = sc.vehicles <= ALL_PAIRS_MAX if channels_on is None else channels_on
+    reruns = 0
+    while True:
+        plant = plant_network(sc, caps)
+        try:
+            res = run_simulation(
+                plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
+                t1=sc.steps * sc.dt, dt=sc.dt,
+                channels=channels(sc, plant) if with_channels else None,
+                progress=progress, record=record, shard=shard,
+            )  # fmt: skip
+        except CapacityError as exc:
+            if sc.capacity is not None or reruns >= MAX_RERUNS:
+                raise
+            grown = {k: _grow(v[:3]) for k, v in exc.needed.items()}
+            caps = Capacities(
+                plant=grown.get("plant", caps.plant), model=grown.get("model", caps.model)
+            )
+            reruns += 1
+            continue
+        meta = {"reruns": reruns}
+        return CrossingResult(sc, replace(res, meta={**res.meta, **meta}))
 
 
 def simulate_cutoffs(sc: Scenario, cutoffs: list[tuple[float, float]]) -> list[CrossingResult]:

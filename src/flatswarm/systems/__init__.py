@@ -1,7 +1,7 @@
 """Library subsystems: integrator chains, the unicycle, the planar quadrotor, and random systems."""
 
 from ._chain import integrator_chain
-from ._downwash import downwash_coupling, downwash_force, downwash_torque
+from ._downwash import downwash_coupling, downwash_force, downwash_tail_bound, downwash_torque
 from ._quadrotor import (
     VEHICLE_FIELDS,
     QuadrotorParams,
@@ -17,6 +17,7 @@ __all__ = [
     "QuadrotorParams",
     "downwash_coupling",
     "downwash_force",
+    "downwash_tail_bound",
     "downwash_torque",
     "integrator_chain",
     "load_quadrotor_params",

@@ -6,6 +6,7 @@ NOTES.md item 3 (torque bounds −L/2..L/2; wind centred under the upper vehicle
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import jax
@@ -14,6 +15,7 @@ from jax.scipy.special import erf
 
 from .._coupling import Coupling
 from .._errors import FlatswarmError
+from .._neighbours import CellList
 from .._types import Array
 from ._quadrotor import QuadrotorParams, load_quadrotor_params
 
@@ -70,6 +72,55 @@ def downwash_torque(
     return p.C3 * thrust * Lt**2 / dy**2 * (first + second)
 
 
+#: Relative size below which an interaction is treated as absent for the index-order check of the
+#: exact model: outside the cone |δx| < L/2 + κ·δy the force is below this fraction of its
+#: value directly below (exp(−2·C2·(κ·δy)²/δy²) = exp(−2·C2·κ²)).
+ORDER_NEGLIGIBLE = 1e-12
+#: Half-width, beyond L/2, of the footprint in which two vehicles at nearly one altitude are
+#: singular [in units of the lower vehicle's size L].
+FOOTPRINT_MARGIN = 0.5
+
+
+#: Width [m] of the band inside the reach over which a truncated downwash tapers smoothly to
+#: zero (a C∞ step), so that the truncated plant stays smooth and the exact model can cancel it.
+TAPER = 0.5
+
+
+def taper_step(z: Array) -> Array:
+    """1 for z ≤ 0, 0 for z ≥ 1, and C∞ in between: exp(−1/(1−z)) / (exp(−1/z) + exp(−1/(1−z)))."""
+    inside = (z > 0) & (z < 1)
+    zs = jnp.where(inside, z, 0.5)  # double where: no inf in the branch not taken
+    a = jnp.exp(-1.0 / zs)
+    b = jnp.exp(-1.0 / (1.0 - zs))
+    return jnp.where(z <= 0, 1.0, jnp.where(z >= 1, 0.0, b / (a + b)))
+
+
+def downwash_tail_bound(
+    params: QuadrotorParams | None,
+    reach: tuple[float, float],
+    thrust: float | None = None,
+    taper: float = 0.0,
+) -> float:
+    """Largest force [N] one vehicle can exert on another where a truncated plant drops (part
+    of) it: outside (R_x − taper, R_y − taper).
+
+    There either δy ≥ R_y, where F_D ≤ C3·L³·T/δy² ≤ C3·L³·T/R_y², or |δx| ≥ R_x, where
+    F_D ≤ C3·L³·T·exp(−2·C2·(|δx| − L/2)²/δy²)/δy², at most C3·L³·T/(2·e·C2·(R_x − L/2)²) over
+    all δy (R_x, R_y reduced by the taper). T defaults to the hover thrust m·g.
+
+    This is per pair: the paper's downwash falls off as 1/δy² with a width growing like δy, so
+    its sum over a tall formation grows like the log of its height, and no finite reach bounds
+    the total (README, "The plant at scale").
+    """
+    p = params if params is not None else load_quadrotor_params()
+    T = p.mass * p.gravity if thrust is None else float(thrust)
+    rx, ry = float(reach[0]) - taper, float(reach[1]) - taper
+    if rx <= p.L / 2 or ry <= 0:
+        raise FlatswarmError(f"downwash reach must exceed (L/2, 0) = ({p.L / 2:g}, 0), got {reach}")
+    scale = p.C3 * p.L**3 * T
+    return scale * max(1.0 / ry**2, 1.0 / (2.0 * math.e * p.C2 * (rx - p.L / 2) ** 2))
+
+
 def downwash_coupling(
     params: QuadrotorParams | None = None,
     *,
@@ -77,6 +128,11 @@ def downwash_coupling(
     cutoff: tuple[float, float] | Array = (0.5, 2.5),
     torque: bool = False,
     min_gap: float = 1e-3,
+    reach: tuple[float, float] | None = None,
+    capacity: int | None = None,
+    cell_capacity: int = 8,
+    skin: float = 0.2,
+    edge_capacity: int | None = None,
 ) -> Coupling:
     """Downwash as a pairwise :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
 
@@ -89,10 +145,23 @@ def downwash_coupling(
             inside the cut-off box −δ̄ ≺ δ ≺ δ̄ (strongly lower-triangular: reads positions only).
         cutoff: δ̄ = (δ̄x, δ̄y) [m] for the approximate mode.
         torque: also apply τ_D on ω̇ (order 4).
-        min_gap: smallest vertical separation [m] inside the validity domain (NOTES.md item 10).
+        min_gap: vertical separation [m] below which two vehicles inside each other's footprint
+            (|δx| < L/2 + ``FOOTPRINT_MARGIN``·L) are singular (F_D ~ 1/δy; NOTES.md item 10).
+        reach: (R_x, R_y) [m]: truncate the exact downwash to vehicles above within |δx| < R_x
+            and δy < R_y (a swarm simulator must: the exact force has no finite range), tapered
+            smoothly to zero over the last ``TAPER`` metres of each (a C∞ step, so the plant stays
+            smooth). The force dropped per pair is at most :func:`downwash_tail_bound`. None: all
+            vehicles above.
+        capacity: K, to sum over a neighbour list (:class:`~flatswarm.CellList`, O(N·K)) found
+            inside jit instead of all pairs; needs a finite support (``reach``, or the cut-off).
+        cell_capacity, skin, edge_capacity: the cell list's cell capacity, skin [m] and edge-list
+            capacity (see CellList).
 
-    The index order must be the altitude order (index 0 highest) for the exact mode to be
-    lower-triangular; equal altitudes under downwash are singular (F_D ~ 1/δy).
+    Only vehicles that interact need an order: the exact model's top-down recursion needs a
+    vehicle j that acts on i (inside the cone |δx| < L/2 + κ·δy where the force exceeds
+    ``ORDER_NEGLIGIBLE`` of its peak, and inside the reach) to come before i in the index order
+    (``pair_order``). The plant, the approximate model and Nominal need no order at all; every
+    mode is singular only where two vehicles meet in one another's footprint (``pair_domain``).
     """
     p = params if params is not None else load_quadrotor_params()
     approx = mode == "approximate"
@@ -100,13 +169,23 @@ def downwash_coupling(
         raise FlatswarmError(f"downwash mode must be 'exact' or 'approximate', got {mode!r}")
     # Left as given (float or traced array) so a sweep can vmap over the cut-off.
     cx, cy = cutoff[0], cutoff[1]
+    if reach is not None:
+        rx, ry = float(reach[0]), float(reach[1])
+        if not (rx > TAPER + p.L / 2 and ry > TAPER):
+            raise FlatswarmError(
+                f"downwash reach must exceed (L/2 + taper, taper) = ({p.L / 2 + TAPER:g}, "
+                f"{TAPER:g}) m, got {tuple(reach)}"
+            )
     g = p.gravity
+    kappa = math.sqrt(math.log(1.0 / ORDER_NEGLIGIBLE) / (2.0 * p.C2))
 
     def active(d: Array) -> Array:
-        above = d[..., 1] > 0
+        on = d[..., 1] > 0
+        if reach is not None:
+            on = on & (jnp.abs(d[..., 0]) < rx) & (d[..., 1] < ry)
         if not approx:
-            return above
-        return above & (jnp.abs(d[..., 0]) < cx) & (jnp.abs(d[..., 1]) < cy)
+            return on
+        return on & (jnp.abs(d[..., 0]) < cx) & (jnp.abs(d[..., 1]) < cy)
 
     def pair(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
         d = xj[0] - xi[0]  # p^top − p^bottom
@@ -115,6 +194,9 @@ def downwash_coupling(
         # even in discarded branches, or derivatives pick up NaN.
         safe = jnp.where(act, d, jnp.array([0.0, 1.0]))
         T = pj["mass"] * g if approx else xj[2, 0]
+        if reach is not None:
+            w = taper_step((jnp.abs(d[0]) - (rx - TAPER)) / TAPER)
+            T = T * w * taper_step((d[1] - (ry - TAPER)) / TAPER)
         F = jnp.where(act, downwash_force(safe, T, p, pj["L"], pi["L"]), 0.0)
         zero = jnp.zeros(2)
         rows = [zero, jnp.stack([jnp.zeros_like(F), F / pi["mass"]]), zero]
@@ -130,6 +212,19 @@ def downwash_coupling(
         A = active(pos[:, None] - pos[None, :])  # [j, i]
         return A & ~jnp.eye(X.shape[0], dtype=bool)
 
+    def pair_edge(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+        return active(xj[0] - xi[0])
+
+    def pair_order(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+        d = xj[0] - xi[0]
+        cone = jnp.abs(d[0]) < pi["L"] / 2 + kappa * jnp.maximum(d[1], 0.0)
+        return active(d) & cone
+
+    def pair_domain(xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
+        d = xj[0] - xi[0]
+        reach_x = jnp.maximum(pi["L"], pj["L"]) * (0.5 + FOOTPRINT_MARGIN)
+        return ~((jnp.abs(d[1]) <= min_gap) & (jnp.abs(d[0]) < reach_x))
+
     hover = p.mass * g
 
     def sampler(key: Array, n: int) -> Array:
@@ -140,34 +235,50 @@ def downwash_coupling(
         X = X.at[:, 0, 0].set(x).at[:, 0, 1].set(y)
         return X.at[:, 2, 0].set(hover * (1 + 0.2 * X[:, 2, 0]))
 
-    def domain(X: Array, params: Any = None) -> Array:
-        pos = X[:, 0]
-        if approx:  # strong: any order, but F̂_D diverges as δy → 0 inside the box
-            d = pos[:, None] - pos[None, :]
-            near = (jnp.abs(d[..., 1]) <= min_gap) & (jnp.abs(d[..., 0]) < cx)
-            near = near & ~jnp.eye(X.shape[0], dtype=bool)
-            return ~near.any(axis=0)
-        # exact: the index order must be the altitude order, with a gap
-        gap = pos[:-1, 1] - pos[1:, 1]
-        return jnp.concatenate([jnp.array([True]), gap > min_gap])
+    cells = None
+    if capacity is not None:
+        if approx:
+            try:
+                bx, by = float(cx), float(cy)
+            except TypeError:
+                raise FlatswarmError(
+                    "a neighbour list needs a concrete cut-off (not a traced one)"
+                ) from None
+            if reach is not None:
+                bx, by = min(bx, rx), min(by, ry)
+        elif reach is None:
+            raise FlatswarmError(
+                "exact downwash has no finite range: give reach=(R_x, R_y) to truncate it before "
+                "asking for a neighbour list (capacity=)"
+            )
+        else:
+            bx, by = rx, ry
+        foot = p.L * (0.5 + FOOTPRINT_MARGIN) * 2.0  # sizes may differ per vehicle: margin
+        cells = CellList(
+            lower=(-max(bx, foot), -2.0 * min_gap), upper=(max(bx, foot), by),
+            capacity=capacity, cell_capacity=cell_capacity, skin=skin, edge_capacity=edge_capacity,
+        )  # fmt: skip
 
     help_text = (
-        f"no two vehicles within {min_gap:g} m of altitude inside the cut-off box (F̂_D ~ 1/δy)"
-        if approx
-        else f"vehicle i must fly more than {min_gap:g} m below vehicle i-1: the index order is "
-        "the altitude order of the lower-triangular coupling, and F_D ~ 1/δy"
+        f"two vehicles within {min_gap:g} m of altitude inside each other's footprint "
+        f"(|δx| < L/2 + {FOOTPRINT_MARGIN:g}·L): F_D ~ 1/δy is singular there"
     )
     acts_on = (2, 4) if torque else (2,)
     reads = (1,) if approx else (1, 3)  # positions, and thrusts T^j of the exact model
+    name = f"downwash({mode}{', torque' if torque else ''}"
+    name += f", reach={rx:g}x{ry:g} m)" if reach is not None else ")"
     return Coupling(
         pair=pair,
         structure="strong" if approx else "lower",
         graph=graph,
         acts_on=acts_on,
         reads={k: reads for k in acts_on},
-        domain=domain,
         domain_help=help_text,
         sampler=sampler,
-        name=f"downwash({mode}{', torque' if torque else ''})",
+        name=name,
         uses_params=True,
+        neighbours=cells,
+        pair_edge=pair_edge,
+        pair_order=None if approx else pair_order,
+        pair_domain=pair_domain,
     )

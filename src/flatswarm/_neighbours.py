@@ -1,0 +1,296 @@
+"""Fixed-capacity neighbour lists, built inside jit by a sorted cell list: O(N·K), never all-pairs.
+
+A pairwise coupling whose ``pair(x_j, x_i)`` vanishes outside a box of the separation
+δ = y^j − y^i of the flat outputs (positions) declares that box as a :class:`CellList`. Every
+evaluation then gathers at most K candidates per subsystem instead of N.
+
+The search hashes each y into a grid of cells as large as the box (plus a skin), sorts the cell
+keys once, and reads the cells each subsystem's box can reach with ``searchsorted``, a row at
+a time (the cells of a row along the first coordinate are one run of the sorted keys):
+O(N log N) work and O(N·3^(m−1)·M) memory, M the capacity of one such run. Nothing of size N²
+is made. Both capacities are fixed at trace time, so a change of neighbours never recompiles;
+what did not fit is counted,
+not dropped silently: :attr:`Neighbours.counts` and :attr:`Neighbours.occupancy` report the true
+sizes, and the simulator turns an overflow into a rerun or an error naming the capacity needed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import FlatswarmError
+from ._types import Array
+
+
+class Neighbours(NamedTuple):
+    """Padded in-neighbour candidates of every subsystem.
+
+    Attributes:
+        idx: (N, K) int32: candidates j of subsystem i; padding slots hold i itself.
+        mask: (N, K) bool: True for real candidates.
+        counts: (N,) int32: candidates inside i's box, which exceeds K when some did not fit.
+        occupancy: () int32: most subsystems found in one run of cells looked up (the cell
+            capacity needed).
+        src, dst, live: optional flat edge list (E,) of the same candidates, sorted by dst, with
+            padding marked by ``live`` False: a sum over it costs the actual number of pairs, not
+            N·K, which matters when a few subsystems have many more neighbours than most.
+    """
+
+    idx: Array
+    mask: Array
+    counts: Array
+    occupancy: Array
+    src: Array | None = None
+    dst: Array | None = None
+    live: Array | None = None
+
+
+def all_others(n: int) -> Neighbours:
+    """Every other subsystem as a candidate (K = N − 1, at least 1): the all-pairs structure."""
+    k = max(n - 1, 1)
+    j = np.arange(n)[:, None] + 1 + np.arange(k)[None, :]
+    idx = np.where(n > 1, j % n, 0).astype(np.int32)
+    mask = np.broadcast_to(np.arange(k) < n - 1, (n, k))
+    count = np.full(n, n - 1, np.int32)
+    return Neighbours(jnp.asarray(idx), jnp.asarray(mask), jnp.asarray(count), jnp.asarray(0))
+
+
+@dataclass(frozen=True)
+class CellList:
+    """Neighbour search for a coupling that acts only inside a box of the separation.
+
+    Subsystem j is a candidate of i iff ``lower − skin < y^j − y^i < upper + skin`` in every
+    coordinate (y = x_1, the flat output, e.g. position).
+
+    Args:
+        lower, upper: corners of the box [units of y], one value per coordinate of y
+            (m values); ``lower < upper``. Downwash on i comes from vehicles above it within the
+            plant's reach: ``lower = (−R_x, 0)``, ``upper = (R_x, R_y)``.
+        capacity: K, most candidates kept per subsystem.
+        cell_capacity: M, most subsystems read from one run of cells (a row of the cells along
+            the first coordinate that the box reaches).
+        edge_capacity: E, most candidates in all, kept as a flat edge list as well (None: none);
+            the couplings' sums then run over E pairs instead of N·K.
+        skin: margin [units of y] added to the box, so that one list stays valid while the
+            subsystems move by less than skin/2 each (across the stages of one RK4 step).
+    """
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    capacity: int = 16
+    cell_capacity: int = 8
+    skin: float = 0.0
+    edge_capacity: int | None = None
+
+    def __post_init__(self) -> None:
+        lo = tuple(float(v) for v in self.lower)
+        hi = tuple(float(v) for v in self.upper)
+        if len(lo) != len(hi) or not lo:
+            raise FlatswarmError(
+                f"CellList: lower and upper need one value per coordinate, got {lo} and {hi}"
+            )
+        if not all(
+            math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(lo, hi, strict=True)
+        ):
+            raise FlatswarmError(f"CellList: need finite lower < upper, got {lo} and {hi}")
+        for name in ("capacity", "cell_capacity"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise FlatswarmError(f"CellList: {name} must be an integer >= 1, got {v!r}")
+        e = self.edge_capacity
+        if e is not None and (isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e < 1):
+            raise FlatswarmError(f"CellList: edge_capacity must be an integer >= 1, got {e!r}")
+        if e is not None:
+            object.__setattr__(self, "edge_capacity", int(e))
+        s = self.skin
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 <= s < math.inf:
+            raise FlatswarmError(f"CellList: skin must be a finite number >= 0, got {s!r}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+        object.__setattr__(self, "capacity", int(self.capacity))
+        object.__setattr__(self, "cell_capacity", int(self.cell_capacity))
+        object.__setattr__(self, "skin", float(s))
+
+    @property
+    def dim(self) -> int:
+        """m, the number of coordinates of y."""
+        return len(self.lower)
+
+    @property
+    def cell(self) -> tuple[float, ...]:
+        """Cell edge per coordinate: a quarter of the (skinned) box along the first coordinate,
+        whose cells are read as one run, and half of it along the others, so that the cells
+        read cover at most 1.5 times the box along each coordinate."""
+        return tuple(
+            (b - a + 2 * self.skin) / (4.0 if d == 0 else 2.0)
+            for d, (a, b) in enumerate(zip(self.lower, self.upper, strict=True))
+        )
+
+    def with_capacity(
+        self, capacity: int, cell_capacity: int | None = None, edge_capacity: int | None = None
+    ) -> CellList:
+        """The same search with other capacities (the edge list is kept only if given)."""
+        return replace(
+            self,
+            capacity=int(capacity),
+            cell_capacity=int(self.cell_capacity if cell_capacity is None else cell_capacity),
+            edge_capacity=edge_capacity,
+        )
+
+    def overflow(self, nb: Neighbours) -> Array:
+        """() bool: True if some candidate was dropped (any capacity too small)."""
+        over = (jnp.max(nb.counts) > self.capacity) | (nb.occupancy > self.cell_capacity)
+        if self.edge_capacity is not None:
+            over = over | (jnp.sum(nb.counts) > self.edge_capacity)
+        return over
+
+    def __call__(self, Y: Array) -> Neighbours:
+        """Neighbours of every subsystem from the flat outputs Y (N, m); jittable, O(N log N)."""
+        Y = jax.lax.stop_gradient(jnp.asarray(Y))
+        N, m = Y.shape
+        if m != self.dim:
+            raise FlatswarmError(
+                f"CellList has a box of {self.dim} coordinates, but y has {m} (shape {Y.shape})"
+            )
+        K, M = self.capacity, self.cell_capacity
+        bits = 62 // m  # the m integer cell coordinates packed in one int64 key
+        lim = 2 ** (bits - 1)
+        cell = jnp.asarray(self.cell)
+        lo = jnp.asarray(self.lower) - self.skin
+        hi = jnp.asarray(self.upper) + self.skin
+
+        def cells_of(P: Array) -> Array:
+            # Clipped inside the key range; far-away subsystems sharing a clipped cell are only
+            # extra candidates, which the box test below removes.
+            return (jnp.clip(jnp.floor(P / cell[None]), -lim + 1, lim - 2) + lim).astype(jnp.int64)
+
+        weights = jnp.asarray([2 ** (bits * d) for d in range(m)], jnp.int64)
+        keys = cells_of(Y) @ weights
+        order = jnp.argsort(keys)
+        sorted_keys = keys[order]
+        # Cells along the first coordinate have consecutive keys, so the cells of one row that
+        # the box can reach are one run of the sorted keys: two binary searches per row, and
+        # 3^(m−1) rows (the box spans at most three cells of half its size elsewhere).
+        first, last = cells_of(Y + lo[None]), cells_of(Y + hi[None])  # (N, m)
+        rows = jnp.asarray(list(itertools.product((0, 1, 2), repeat=m - 1)), jnp.int64)
+        rows = rows.reshape(-1, m - 1)  # (R, m-1); one empty row for m = 1
+        other = first[:, None, 1:] + rows[None]  # (N, R, m-1)
+        rest = other @ weights[1:]  # (N, R)
+        key_lo = (first[:, 0] * weights[0])[:, None] + rest
+        key_hi = (last[:, 0] * weights[0])[:, None] + rest
+        start = jnp.searchsorted(sorted_keys, key_lo.reshape(N, -1), side="left")
+        end = jnp.searchsorted(sorted_keys, key_hi.reshape(N, -1), side="right")
+        occ = end - start
+        slot = start[..., None] + jnp.arange(M)[None, None]  # (N, 3^(m-1), M)
+        cand = order[jnp.minimum(slot, N - 1)].reshape(N, -1)
+        found = (jnp.arange(M)[None, None] < occ[..., None]).reshape(N, -1)
+        d = Y[cand] - Y[:, None, :]
+        inbox = jnp.all((d > lo[None, None]) & (d < hi[None, None]), axis=-1)
+        inbox = inbox & found & (cand != jnp.arange(N)[:, None])
+        count = jnp.sum(inbox, axis=1).astype(jnp.int32)
+        # The first K candidates in slot order, by a running count and one scatter (a top_k or
+        # a row sort here costs 40 times more on the CPU, measured).
+        pos = jnp.cumsum(inbox, axis=1) - 1
+        keep = inbox & (pos < K)
+        rows = jnp.broadcast_to(jnp.arange(N)[:, None], pos.shape)
+        where = jnp.where(keep, pos, K)  # K: out of bounds, dropped
+        own = jnp.broadcast_to(jnp.arange(N, dtype=cand.dtype)[:, None], (N, K))
+        idx = own.at[rows, where].set(cand, mode="drop")
+        mask = jnp.arange(K)[None, :] < jnp.minimum(count, K)[:, None]
+        idx = idx.astype(jnp.int32)
+        occupancy = jnp.max(occ).astype(jnp.int32)
+        if self.edge_capacity is None:
+            return Neighbours(idx, mask, count, occupancy)
+        E = self.edge_capacity
+        flat = mask.reshape(-1)
+        at = jnp.where(flat, jnp.cumsum(flat) - 1, E)  # row-major: dst comes out sorted
+        src = jnp.zeros(E, jnp.int32).at[at].set(idx.reshape(-1), mode="drop")
+        dst = (
+            jnp.zeros(E, jnp.int32)
+            .at[at]
+            .set(jnp.repeat(jnp.arange(N, dtype=jnp.int32), K), mode="drop")
+        )
+        live = jnp.arange(E) < jnp.sum(flat)
+        # padding edges point at the last subsystem so that dst stays sorted
+        dst = jnp.where(live, dst, N - 1)
+        src = jnp.where(live, src, N - 1)
+        return Neighbours(idx, mask, count, occupancy, src, dst, live)
+
+    def needed(self, nb: Neighbours) -> tuple[int, int, int]:
+        """(capacity, cell_capacity, edge_capacity) that would have held everything (host)."""
+        count = np.asarray(nb.counts)
+        occupancy = int(np.asarray(nb.occupancy))
+        return max(int(count.max()), 1), max(occupancy, 1), max(int(count.sum()), 1)
+
+
+class NeighbourCache(NamedTuple):
+    """A neighbour list carried through a scan and rebuilt only when it may have gone stale.
+
+    The list stays valid while no subsystem has moved more than skin/2 since it was built
+    (Verlet's rule), so it is rebuilt when one has; a search per step costs more than the
+    couplings it serves at 10^5 subsystems.
+
+    Attributes:
+        nb: the current list.
+        at: (N, m) flat outputs where it was built.
+        worst: (4,) int32: over every build, the most candidates of one subsystem, the fullest
+            cell and the most candidates in all; and 1 if a list was ever used beyond its skin.
+        builds: () int32: searches so far.
+    """
+
+    nb: Neighbours
+    at: Array
+    worst: Array
+    builds: Array
+
+
+def cache_init(cells: CellList, Y: Array) -> NeighbourCache:
+    """Build the first list at Y (N, m)."""
+    Y = jax.lax.stop_gradient(jnp.asarray(Y))
+    nb = cells(Y)
+    worst = jnp.stack(
+        [jnp.max(nb.counts), nb.occupancy, jnp.sum(nb.counts), jnp.asarray(0, jnp.int32)]
+    )
+    return NeighbourCache(nb, Y, worst.astype(jnp.int32), jnp.asarray(1, jnp.int32))
+
+
+def displacement(cache: NeighbourCache, Y: Array) -> Array:
+    """() largest move of one subsystem since the list was built."""
+    return jnp.max(jnp.linalg.norm(jax.lax.stop_gradient(Y) - cache.at, axis=-1))
+
+
+def cache_update(cells: CellList, cache: NeighbourCache, Y: Array, limit: float) -> NeighbourCache:
+    """Rebuild at Y if some subsystem moved more than ``limit`` (≤ skin/2) since the last build."""
+
+    def rebuild(c: NeighbourCache) -> NeighbourCache:
+        new = cache_init(cells, Y)
+        worst = jnp.maximum(c.worst, new.worst)
+        return NeighbourCache(new.nb, new.at, worst, c.builds + 1)
+
+    return jax.lax.cond(displacement(cache, Y) > limit, rebuild, lambda c: c, cache)
+
+
+def mark_stale(cells: CellList, cache: NeighbourCache, Y: Array) -> NeighbourCache:
+    """Flag the cache if Y lies beyond the skin of the list it was evaluated with."""
+    stale = (displacement(cache, Y) > cells.skin / 2).astype(jnp.int32)
+    return cache._replace(worst=cache.worst.at[3].max(stale))
+
+
+class CapacityError(FlatswarmError):
+    """A neighbour list was too small during a run: some neighbour would have been dropped.
+
+    Attributes:
+        needed: ``{list: (capacity, cell_capacity, edge_capacity, stale)}`` actually required
+            ("plant" or "model").
+    """
+
+    def __init__(self, message: str, needed: dict[str, tuple[int, int, int, bool]]) -> None:
+        super().__init__(message)
+        self.needed = needed
