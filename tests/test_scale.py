@@ -274,3 +274,23 @@ def test_sharded_equals_unsharded() -> None:
     assert res["devices"] == 4
     np.testing.assert_allclose(res["pb"], res["pa"], rtol=1e-12, atol=1e-15)
     assert abs(res["a"] - res["b"]) <= 1e-12 * res["a"]
+
+
+@pytest.mark.parametrize(
+    ("controller", "n", "columns"), [("approximate", 300, 10), ("exact", 4, 1), ("nominal", 4, 1)]
+)
+def test_simulator_vmaps_the_per_agent_step(controller: str, n: int, columns: int) -> None:
+    """The simulator running agent_input vmapped over padded views reproduces the whole-network
+    controller: what N vehicle processes compute is what the paper's controller computes."""
+    sc = Scenario(vehicles=n, columns=columns, spacing=2.0 if columns > 1 else 1.0,
+                  column_spacing=2.0, duration=0.5, controller=controller)  # fmt: skip
+    caps = sim.size_capacities(sc)
+    plant = sim.plant_network(sc, caps)
+    whole = sim.controller(sc, caps=caps)
+    agents = fs.FlatnessController(whole.model, gain=whole.K, measurement=whole.measurement,
+                                   per_agent=True)  # fmt: skip
+    x0, ref = sim.initial_state(sc, plant), sim.reference(sc)
+    runs = [fs.simulate(plant, c, x0, ref, t1=0.5, dt=0.01) for c in (whole, agents)]
+    np.testing.assert_allclose(runs[1].e_pos_per_vehicle, runs[0].e_pos_per_vehicle, rtol=1e-10)
+    if controller == "approximate":
+        assert runs[0].max_comm_set >= 1  # agents did talk

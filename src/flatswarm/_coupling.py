@@ -216,7 +216,7 @@ class Coupling:
         return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
 
     def blocked_delta(
-        self, X: JointState, nb: Neighbours, P: Any = None, block: int = 4096
+        self, X: JointState, nb: Neighbours, P: Any = None, block: int = 1024
     ) -> Array:
         """:meth:`neighbour_sum` in blocks of rows scanned one after another, so that each
         block's intermediates stay in cache: twice as fast at 10^5 subsystems on a CPU

@@ -107,6 +107,12 @@ class FlatnessController(AbstractController):
             :class:`LQRWeights`, or a gain matrix K (m, r·m) acting on ``z.reshape(-1)``.
         measurement: None (:class:`ModelBased`: Z = Λ through this model) or another
             :class:`AbstractMeasurement`, e.g. :class:`AccelerometerObserver`.
+        per_agent: evaluate u^i with the per-agent function :meth:`agent_input`, vmapped over
+            the agents, each from the padded (z^j, v^j) of its own communication set: what N
+            vehicle processes compute. Needs one-hop communication sets (a strongly
+            lower-triangular model reading positions, e.g. the approximate downwash) or an
+            all-pairs model (every agent then holds everyone). Default False: the whole-network
+            Ψ, the same numbers (tested) at less cost.
 
     Attributes:
         K: the gain (m, r·m) in use.
@@ -115,6 +121,7 @@ class FlatnessController(AbstractController):
     model: Network
     gain: Any = None
     measurement: AbstractMeasurement | None = None
+    per_agent: bool = False
     K: np.ndarray = field(init=False, repr=False, compare=False)
     _fns: dict[str, Callable[..., Any]] = field(
         init=False, default_factory=dict, repr=False, compare=False
@@ -137,6 +144,20 @@ class FlatnessController(AbstractController):
         f2s, s2f, _ = self.model.maps()
         self._fns["f2s"] = f2s
         self._fns["s2f"] = s2f
+        cpl = self.model.coupling
+        if self.per_agent and cpl is not None:
+            if not cpl.is_pairwise:
+                raise StructureError(
+                    "per_agent=True needs a pairwise coupling (Coupling(pair=...)), so that a "
+                    f"vehicle can sum the effects of its own neighbours; '{cpl.name}' is dense"
+                )
+            plan = _graph._plan(self.model.r, cpl.read_map(self.model.r), cpl.structure)
+            if cpl.neighbours is not None and not all(set(st) <= {1} for st in plan):
+                raise StructureError(
+                    f"per_agent=True with neighbour lists needs one-hop communication sets, but "
+                    f"{cpl.name} ({cpl.structure}, reads={dict(cpl.reads or {})}) needs more; "
+                    "use per_agent=False (the same numbers) or an all-pairs model"
+                )
 
     # -- whole network --------------------------------------------------------------------
     @property
@@ -201,10 +222,38 @@ class FlatnessController(AbstractController):
         nb = None if cache is None else cache.nb
         Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
         V = self.virtual_inputs(Z, reference)
-        U = self.inputs(Z, V, nb)
+        U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
         meas = self.meas.update(state.measurement, obs, V, state.dt)
         info = {"Z": Z, "V": V, **self.comm_info(obs.X, nb)}
         return U, ControllerState(meas, state.dt, cache), info
+
+    def members(self, X: Array, nb: Neighbours | None = None) -> tuple[Array, Array]:
+        """Padded members (N, C) and mask of every agent's communication set, itself first.
+
+        One hop: the agent and its in-neighbours on the model's lists. An all-pairs model without
+        one-hop sets: everyone (a superset, exact for :meth:`agent_input`).
+        """
+        cpl, P, N = self.model.coupling, self.model.params, self.model.n
+        own = jnp.arange(N, dtype=jnp.int32)[:, None]
+        if cpl is None:
+            return own, jnp.ones((N, 1), bool)
+        struct = cpl.structure_of(X, nb)
+        plan = _graph._plan(self.model.r, cpl.read_map(self.model.r), cpl.structure)
+        if all(set(st) <= {1} for st in plan):
+            edges = cpl.edges(X, struct, P)
+        else:
+            edges = struct.mask
+        ids = jnp.concatenate([own, struct.idx.astype(jnp.int32)], axis=1)
+        return ids, jnp.concatenate([jnp.ones((N, 1), bool), edges], axis=1)
+
+    def agent_inputs(
+        self, X: Array, Z: FlatState, V: VirtualInput, nb: Neighbours | None = None
+    ) -> JointInput:
+        """U from :meth:`agent_input` vmapped over agents, each on its own padded view, (N, m)."""
+        ids, mask = self.members(X, nb)
+        N = ids.shape[0]
+        views = AgentView(jnp.arange(N, dtype=jnp.int32), ids, mask, Z[ids], V[ids])
+        return jax.vmap(self.agent_input)(views)
 
     def comm_info(self, X: Array, nb: Neighbours | None = None) -> dict[str, Array]:
         """``comm`` (N,) int32 and ``valid`` (N,) bool at X, on the model's neighbour lists."""

@@ -82,17 +82,19 @@ FOOTPRINT_MARGIN = 0.5
 
 
 #: Width [m] of the band inside the reach over which a truncated downwash tapers smoothly to
-#: zero (a C∞ step), so that the truncated plant stays smooth and the exact model can cancel it.
+#: zero (a C⁴ step), so that the truncated plant stays smooth and the exact model can cancel it.
 TAPER = 0.5
 
 
 def taper_step(z: Array) -> Array:
-    """1 for z ≤ 0, 0 for z ≥ 1, and C∞ in between: exp(−1/(1−z)) / (exp(−1/z) + exp(−1/(1−z)))."""
-    inside = (z > 0) & (z < 1)
-    zs = jnp.where(inside, z, 0.5)  # double where: no inf in the branch not taken
-    a = jnp.exp(-1.0 / zs)
-    b = jnp.exp(-1.0 / (1.0 - zs))
-    return jnp.where(z <= 0, 1.0, jnp.where(z >= 1, 0.0, b / (a + b)))
+    """1 for z ≤ 0, 0 for z ≥ 1, and C⁴ in between: 1 − (126z⁵ − 420z⁶ + 540z⁷ − 315z⁸ + 70z⁹).
+
+    Four continuous derivatives are what the flat maps of r = 4 and RK4 need; a polynomial costs
+    a tenth of a C∞ step built from exponentials, on every pair at every RK4 stage.
+    """
+    u = jnp.where(z <= 0, 0.0, jnp.where(z >= 1, 1.0, z))
+    p = u**5 * (126.0 + u * (-420.0 + u * (540.0 + u * (-315.0 + u * 70.0))))
+    return 1.0 - p
 
 
 def downwash_tail_bound(
@@ -149,7 +151,7 @@ def downwash_coupling(
             (|δx| < L/2 + ``FOOTPRINT_MARGIN``·L) are singular (F_D ~ 1/δy; NOTES.md item 10).
         reach: (R_x, R_y) [m]: truncate the exact downwash to vehicles above within |δx| < R_x
             and δy < R_y (a swarm simulator must: the exact force has no finite range), tapered
-            smoothly to zero over the last ``TAPER`` metres of each (a C∞ step, so the plant stays
+            smoothly to zero over the last ``TAPER`` metres of each (a C⁴ step, so the plant stays
             smooth). The force dropped per pair is at most :func:`downwash_tail_bound`. None: all
             vehicles above.
         capacity: K, to sum over a neighbour list (:class:`~flatswarm.CellList`, O(N·K)) found
