@@ -34,7 +34,7 @@ FULL = {
     "approximate": [100, 1000, 10_000, 100_000],
     "exact": [100, 1024],
 }
-QUICK = {"nominal": [100, 400], "approximate": [100, 400], "exact": [100]}
+QUICK = {"approximate": [100, 400], "exact": [100]}
 
 
 def columns(controller: str, n: int) -> int:

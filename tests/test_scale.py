@@ -294,3 +294,32 @@ def test_simulator_vmaps_the_per_agent_step(controller: str, n: int, columns: in
     np.testing.assert_allclose(runs[1].e_pos_per_vehicle, runs[0].e_pos_per_vehicle, rtol=1e-10)
     if controller == "approximate":
         assert runs[0].max_comm_set >= 1  # agents did talk
+
+
+# An independent reference of the column grid (10 layers of 20, all-pairs exact plant), rounded.
+GRID_REFERENCE = {
+    (1.0, "nominal"): (0.52, 1.7),
+    (1.0, "approximate"): (0.40, 1.4),
+    (2.0, "nominal"): (0.14, 0.43),
+    (2.0, "approximate"): (0.12, 0.39),
+}
+
+
+def _grid_case(spacing: float, controller: str) -> None:
+    sc = Scenario(vehicles=200, columns=20, spacing=spacing, column_spacing=spacing,
+                  controller=controller)  # fmt: skip
+    assert sc.reach() is None  # N ≤ 256: the all-pairs plant, as the reference
+    res = simulate(sc)
+    e_pos, e_max = GRID_REFERENCE[(spacing, controller)]
+    assert abs(res.e_pos - e_pos) <= 0.05 * e_pos + 0.005, res.e_pos
+    assert abs(res.e_max - e_max) <= 0.05 * e_max, res.e_max
+
+
+def test_grid_matches_the_independent_reference_quick() -> None:
+    _grid_case(2.0, "approximate")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("spacing", "controller"), sorted(GRID_REFERENCE))
+def test_grid_matches_the_independent_reference(spacing: float, controller: str) -> None:
+    _grid_case(spacing, controller)
