@@ -72,21 +72,26 @@ def run(controller: str, n: int, duration: float) -> dict[str, float]:
 
 
 def figure(rows: list[dict[str, float]], path: Path) -> None:
+    """Compiled loop's run time (solid) and the whole command (dashed) against N, log-log."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6, 4.2))
+    fig = Figure(figsize=(6.4, 4.4))
     ax = fig.subplots()
-    for ctrl, marker in (("nominal", "s"), ("approximate", "o"), ("exact", "^")):
+    for ctrl, color in (("nominal", "C0"), ("approximate", "C1"), ("exact", "C2")):
         pts = [r for r in rows if r["controller"] == ctrl]
         if pts:
-            ax.loglog([r["n"] for r in pts], [r["wall_s"] for r in pts], marker=marker, label=ctrl)
+            ns = [r["n"] for r in pts]
+            ax.loglog(ns, [r["run_s"] for r in pts], "o-", color=color, label=f"{ctrl}: loop")
+            ax.loglog(ns, [r["wall_s"] for r in pts], "o--", color=color, alpha=0.5,
+                      label=f"{ctrl}: all-in")  # fmt: skip
     ns = sorted({r["n"] for r in rows})
-    ref = min(r["wall_s"] for r in rows if r["n"] == ns[-1])
+    top = [r for r in rows if r["n"] == ns[-1]]
+    ref = min(r["run_s"] for r in top)
     ax.loglog(ns, [ref * n / ns[-1] for n in ns], ":", color="grey", label="slope 1")
     ax.set_xlabel("vehicles N")
-    ax.set_ylabel("wall time of 500 steps, compile included [s]")
-    ax.set_title("flatswarm closed loop on 2 CPU cores")
-    ax.legend()
+    ax.set_ylabel("seconds for 500 steps")
+    ax.set_title("flatswarm closed loop, 2 CPU cores (all-in: compile and start-up too)")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -95,7 +100,14 @@ def figure(rows: list[dict[str, float]], path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, 100 steps, no figure")
+    ap.add_argument(
+        "--figure-only", action="store_true", help="redraw the figure from results/scale.json"
+    )
     args = ap.parse_args()
+    if args.figure_only:
+        rows = json.loads((ROOT / "benchmarks" / "results" / "scale.json").read_text())
+        figure(rows, ROOT / "docs" / "figures" / "scale.png")
+        return
     sizes, duration = (QUICK, 1.0) if args.quick else (FULL, 5.0)
     rows = []
     print(f"== swarm scale: {duration:g} s at τ = 0.01 s, spacing 2 x 2 m, one run per point ==")
