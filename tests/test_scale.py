@@ -323,3 +323,53 @@ def test_grid_matches_the_independent_reference_quick() -> None:
 @pytest.mark.parametrize(("spacing", "controller"), sorted(GRID_REFERENCE))
 def test_grid_matches_the_independent_reference(spacing: float, controller: str) -> None:
     _grid_case(spacing, controller)
+
+
+def test_cell_list_in_one_dimension() -> None:
+    cells = CellList(lower=(-1.0,), upper=(1.0,), capacity=4, cell_capacity=8)
+    nb = cells(jnp.asarray([[0.0], [0.5], [3.0], [3.4]]))
+    np.testing.assert_array_equal(np.asarray(nb.counts), [1, 1, 1, 1])
+
+
+def test_lists_of_a_fast_run_and_a_failing_run() -> None:
+    # fast: the skin is sized from v·τ, so the lists stay valid
+    fast = simulate(Scenario(vehicles=4, duration=0.1, speed=15.0, plant_reach=(3.0, 3.0)))
+    assert fast.result.neighbours["plant"]["skin"] >= 8 * 15.0 * 0.01
+    # a run that leaves its region is reported as such, not as the overflow its divergence causes
+    with pytest.raises(fs.SingularityError):
+        simulate(Scenario(vehicles=4, lqr_q=1e8, duration=1.0, plant_reach=(3.0, 3.0)))
+    # a plant list without skin is refused up front
+    plant = fs.Network(planar_quadrotor(PARAMS), n=4, params=vehicle_params(PARAMS, 4),
+                       coupling=downwash_coupling(PARAMS, reach=(3.0, 3.0), capacity=8, skin=0.0),
+                       validate=False)  # fmt: skip
+    ctrl = fs.FlatnessController(plant)
+    with pytest.raises(fs.FlatswarmError, match="needs skin > 0"):
+        fs.simulate(plant, ctrl, jnp.zeros((4, 4, 2)), lambda t: (jnp.zeros((4, 4, 2)),
+                    jnp.zeros((4, 2))), t1=0.02, dt=0.01)  # fmt: skip
+
+
+def test_cli_scale_options_refuse_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatswarm.cli import main
+
+    for argv, needle in (
+        (["--vehicles", "300", "--duration", "50000", "--record"], "argument --record"),
+        (["--plant-reach", "1", "2", "3"], "--plant-reach"),
+        (["--columns", "2", "--column-spacing", "0.1"], "'column_spacing'"),
+    ):
+        assert main(["simulate", *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("flatswarm: error:") and needle in err[0]
+
+
+def test_cli_json_reports_scale_fields(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatswarm.cli import main
+
+    argv = (
+        "simulate --vehicles 300 --columns 10 --spacing 2 --column-spacing 2 "
+        "--controller approximate --duration 0.2 --json"
+    ).split()
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["us_per_vehicle_step"] > 0 and out["wall_s"]["run"] > 0
+    assert out["wall_s"]["compile"] > 0 and out["steps"] == 20
+    assert out["neighbours"]["plant"]["builds"] >= 1 and out["bytes_per_vehicle_step"] >= 0

@@ -242,22 +242,18 @@ class Coupling:
         O(N·K) over the padded rows. -> (N, r, m)."""
         if nb.src is None or nb.dst is None or nb.live is None:
             return self.neighbour_sum(X, nb, P)
-        if nb.src is not None and nb.dst is not None and nb.live is not None:
-            N = X.shape[0]
-            Pn = P if P is not None else jnp.zeros(N)
-            Ps = jax.tree_util.tree_map(lambda a: a[nb.src], Pn)
-            Pd = jax.tree_util.tree_map(lambda a: a[nb.dst], Pn)
-            terms = jax.vmap(self._pair)(self.gather_others(X, nb.src), X[nb.dst], Ps, Pd)
-            # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
-            rows = list(self.orders(X.shape[1]))
-            terms = jnp.where(nb.live[:, None, None], terms[:, [k - 1 for k in rows]], 0.0)
-            sums = jax.ops.segment_sum(terms, nb.dst, num_segments=N, indices_are_sorted=True)
-            zero = jnp.zeros((N, X.shape[2]), sums.dtype)
-            parts = [
-                sums[:, rows.index(k)] if k in rows else zero for k in range(1, X.shape[1] + 1)
-            ]
-            return jnp.stack(parts, axis=1)  # not a scatter: jet has no rule for one
-        raise AssertionError("unreachable")
+        N = X.shape[0]
+        Pn = P if P is not None else jnp.zeros(N)
+        Ps = jax.tree_util.tree_map(lambda a: a[nb.src], Pn)
+        Pd = jax.tree_util.tree_map(lambda a: a[nb.dst], Pn)
+        terms = jax.vmap(self._pair)(self.gather_others(X, nb.src), X[nb.dst], Ps, Pd)
+        # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
+        rows = list(self.orders(X.shape[1]))
+        terms = jnp.where(nb.live[:, None, None], terms[:, [k - 1 for k in rows]], 0.0)
+        sums = jax.ops.segment_sum(terms, nb.dst, num_segments=N, indices_are_sorted=True)
+        zero = jnp.zeros((N, X.shape[2]), sums.dtype)
+        parts = [sums[:, rows.index(k)] if k in rows else zero for k in range(1, X.shape[1] + 1)]
+        return jnp.stack(parts, axis=1)  # not a scatter: jet has no rule for one
 
     def edges(self, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:
         """(N, K) bool: candidate slot (i, s) of ``structure_of(X, nb)`` is an edge of G(X)."""

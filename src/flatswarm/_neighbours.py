@@ -180,7 +180,7 @@ class CellList:
         # 3^(m−1) rows (the box spans at most three cells of half its size elsewhere).
         first, last = cells_of(Y + lo[None]), cells_of(Y + hi[None])  # (N, m)
         rows = jnp.asarray(list(itertools.product((0, 1, 2), repeat=m - 1)), jnp.int64)
-        rows = rows.reshape(-1, m - 1)  # (R, m-1); one empty row for m = 1
+        rows = rows.reshape(3 ** (m - 1), m - 1)  # one empty row for m = 1
         other = first[:, None, 1:] + rows[None]  # (N, R, m-1)
         rest = other @ weights[1:]  # (N, R)
         key_lo = (first[:, 0] * weights[0])[:, None] + rest

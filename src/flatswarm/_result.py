@@ -32,7 +32,10 @@ class SimulationResult:
         error_sum: Σ_k ‖y^i − y^i_ref‖ per agent (N,), kept by the loop.
         error_max: largest output error, kept by the loop.
         comm_mean: mean communication-set size per agent (N,); comm_max: the largest.
-        messages: messages Algorithm 1 sends at each step (K,) (one per member of each set).
+        messages: messages Algorithm 1 sends at each step (K,) (one per member of each set);
+            None, like comm_mean and comm_max, when the controller could not count its sets.
+        comm_truncated: some padded communication set was cut at its capacity (sizes are then
+            lower bounds).
         message_bytes: bytes of one message.
         channel_range: (min, max) of each channel over agents and time.
         neighbours: capacities and use of the neighbour lists ("plant", "model").
@@ -55,6 +58,7 @@ class SimulationResult:
     comm_max: int | None = None
     messages: np.ndarray | None = None
     message_bytes: int = 0
+    comm_truncated: bool = False
     channel_range: dict[str, tuple[float, float]] = field(default_factory=dict)
     neighbours: dict[str, Any] = field(default_factory=dict)
     n: int = 0
@@ -114,15 +118,19 @@ class SimulationResult:
     def summary(self) -> dict[str, Any]:
         """Scalars for JSON output."""
         steps = int(self.t.shape[0])
-        msgs = 0.0 if self.messages is None else float(np.mean(self.messages))
+        counted = self.messages is not None or self.comm is not None
+        msgs = None if self.messages is None else float(np.mean(self.messages))
         out: dict[str, Any] = {
             "e_pos": self.e_pos,
             "e_max": self.e_max,
-            "mean_comm_set": self.mean_comm_set,
-            "max_comm_set": self.max_comm_set,
+            "mean_comm_set": self.mean_comm_set if counted else None,
+            "max_comm_set": self.max_comm_set if counted else None,
             "messages_per_step": msgs,
-            "bytes_per_step": msgs * self.message_bytes,
-            "bytes_per_vehicle_step": msgs * self.message_bytes / max(self.n, 1),
+            "bytes_per_step": None if msgs is None else msgs * self.message_bytes,
+            "bytes_per_vehicle_step": (
+                None if msgs is None else msgs * self.message_bytes / max(self.n, 1)
+            ),
+            "comm_sets_truncated": self.comm_truncated,
             "e_pos_per_vehicle": self.e_pos_per_vehicle.tolist(),
             **{f"min_{k}": lo for k, (lo, _) in self.channel_range.items()},
             "timing": dict(self.timing),

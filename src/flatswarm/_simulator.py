@@ -41,7 +41,7 @@ SERIES_AUTO_BYTES = 256 * 2**20
 #: Sentinel step of a check that never failed.
 _NEVER = 2**31 - 1
 #: The in-loop checks, in the order they are named when several fail at one step.
-CHECKS = ("domain", "finite", "region", "order")
+CHECKS = ("domain", "finite", "region", "order", "lists")
 
 
 @dataclass(frozen=True)
@@ -284,7 +284,13 @@ def finish(
     steps = int(series["messages"].shape[0])
     N = plant.n
     ts = dt * np.arange(1, steps + 1)
-    _check_capacity(plant, controller, series)
+    # A list that dropped a neighbour invalidates what follows it, and a run that diverged
+    # overflows its lists: report whichever came first.
+    fail = np.asarray(series["acc:fail"])
+    lists_at = int(fail[CHECKS.index("lists"), 0])
+    others_at = int(np.delete(fail[:, 0], CHECKS.index("lists")).min())
+    if lists_at <= others_at:
+        _check_capacity(plant, controller, series)
     _check_run(plant, controller, series, ts)
     has = "y" in series
     refs = None
@@ -292,6 +298,9 @@ def finish(
         refs = np.asarray(jax.jit(jax.vmap(lambda t: reference(t)[0][:, 0]))(jnp.asarray(ts)))
     chans = {name: series[f"ch:{name}"] for name in channel_names if f"ch:{name}" in series}
     comm_steps = series.get("comm") if comm else None
+    counted = int(series["acc:comm_max"]) >= 0
+    if not counted:
+        comm_steps = None
     return SimulationResult(
         t=ts,
         outputs=series["y"] if has else None,
@@ -303,9 +312,10 @@ def finish(
         dt=dt,
         error_sum=series["acc:err_sum"],
         error_max=float(series["acc:err_max"]),
-        comm_mean=series["acc:comm_sum"] / steps,
-        comm_max=int(series["acc:comm_max"]),
-        messages=series["messages"],
+        comm_mean=series["acc:comm_sum"] / steps if counted else None,
+        comm_max=int(series["acc:comm_max"]) if counted else None,
+        messages=series["messages"] if counted else None,
+        comm_truncated=bool(series["acc:comm_over"]),
         message_bytes=int(getattr(controller, "message_bytes", 0)),
         channel_range={
             name: (float(series[f"acc:min:{name}"]), float(series[f"acc:max:{name}"]))
@@ -351,6 +361,12 @@ def _compose(
     fbar = jax.vmap(sub.vector_field, in_axes=(0, 0, None if P is None else 0))
     N = plant.n
     series = bool(rec.series)
+    model_cells = _model_cells(controller)
+    if cells is not None and cells.skin <= 0:
+        raise FlatswarmError(
+            f"{cpl.name if cpl else 'plant'}: a plant's neighbour list needs skin > 0, since the "
+            "vehicles move during each step (CellList(skin=...))"
+        )
 
     def observe(X: Array, nb: Neighbours | None) -> Observation:
         return Observation(X, None if sensors is None else sensors(X, P, nb))
@@ -362,9 +378,10 @@ def _compose(
             "err_sum": jnp.zeros(N),
             "err_max": jnp.asarray(0.0),
             "comm_sum": jnp.zeros(N),
-            "comm_max": jnp.asarray(0, jnp.int32),
+            "comm_max": jnp.asarray(0, jnp.int32),  # −1 once a step was not counted
             "fail": jnp.full((len(CHECKS), 2), _NEVER, jnp.int32),
             "move": jnp.asarray(0.0),
+            "comm_over": jnp.asarray(False),
         }
         for name in channels:
             acc[f"min:{name}"] = jnp.asarray(jnp.inf)
@@ -408,13 +425,24 @@ def _compose(
         fail = first(fail, 1, k, ~ok)
         fail = first(fail, 2, k, ~region(Xn, U, P) & ok)
         fail = first(fail, 3, k, ~valid)
+        lists = jnp.asarray(False)
+        if pc is not None:
+            assert cells is not None
+            lists = lists | cells.overflow(pc.nb) | (pc.worst[3] > 0)
+        mc = getattr(c, "neighbours", None)
+        if mc is not None and model_cells is not None:
+            lists = lists | model_cells.overflow(mc.nb)
+        fail = first(fail, 4, k, lists[None])
         new_acc = {
             "err_sum": acc["err_sum"] + jnp.where(ok, err, 0.0),
             "err_max": jnp.maximum(acc["err_max"], jnp.max(jnp.where(ok, err, 0.0))),
             "comm_sum": acc["comm_sum"] + comm,
-            "comm_max": jnp.maximum(acc["comm_max"], jnp.max(comm)).astype(jnp.int32),
+            "comm_max": jnp.where(
+                jnp.any(comm < 0), -1, jnp.maximum(acc["comm_max"], jnp.max(comm))
+            ).astype(jnp.int32),
             "fail": fail,
             "move": jnp.max(jnp.linalg.norm(Xn[:, 0] - X[:, 0], axis=-1)),
+            "comm_over": acc["comm_over"] | info.get("comm_over", jnp.asarray(False)),
         }
         out: dict[str, Array] = {"messages": jnp.sum(comm)}
         for name, ch in channels.items():
@@ -516,11 +544,11 @@ def _check_run(
     Leaving the coupling's domain (e.g. vehicles meeting in altitude under downwash) usually
     causes the divergence that follows, so at the same step it is named first.
     """
-    fail = np.asarray(series["acc:fail"])
+    fail = np.asarray(series["acc:fail"])[: CHECKS.index("lists")]
     ks = fail[:, 0]
     if (ks == _NEVER).all():
         return
-    row = int(np.lexsort((np.arange(len(CHECKS)), ks))[0])
+    row = int(np.lexsort((np.arange(len(ks)), ks))[0])
     k, i = int(fail[row, 0]), int(fail[row, 1])
     name = CHECKS[row]
     sub, cpl = plant.subsystem, plant.coupling

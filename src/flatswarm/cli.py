@@ -52,6 +52,10 @@ REPRODUCE_OUTPUTS = (
 )
 
 
+#: The files ``simulate --out`` writes.
+SIMULATE_OUTPUTS = ("result.json", "result.png")
+
+
 class _StdoutError(Exception):
     """Writing to standard output failed (full disk, closed pipe)."""
 
@@ -165,9 +169,9 @@ def _demo_vehicles(text: str) -> int:
     return n
 
 
-def _output_folder(text: str) -> Path:
+def _output_folder(text: str, names: tuple[str, ...] = REPRODUCE_OUTPUTS) -> Path:
     """``--out`` made and checked before anything runs: a writable folder in which none of
-    ``REPRODUCE_OUTPUTS`` is taken by a folder or a file that cannot be written."""
+    ``names`` (default ``REPRODUCE_OUTPUTS``) is taken by a folder or an unwritable file."""
     if text == "":
         raise FlatswarmError("argument --out: must not be empty")
     name, p = _q(text), Path(text)
@@ -191,7 +195,7 @@ def _output_folder(text: str) -> Path:
         raise FlatswarmError(
             f"argument --out: folder {name} is not writable: {_reason(exc)}"
         ) from None
-    for fname in REPRODUCE_OUTPUTS:
+    for fname in names:
         target = p / fname
         try:
             st = os.stat(target)
@@ -294,6 +298,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     import time
 
+    from ._simulator import MAX_RECORD_BYTES, Record
+
+    out = _output_folder(args.out, SIMULATE_OUTPUTS) if args.out is not None else None
+    if args.record:
+        size = sc.steps * Record(series=True).bytes_per_step(sc.vehicles, 4, 2, 2)
+        if size > MAX_RECORD_BYTES:
+            raise FlatswarmError(
+                f"argument --record: {sc.steps} steps of {sc.vehicles} vehicles need about "
+                f"{size / 2**30:.1f} GiB of series (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB); "
+                "leave out --record (the run then keeps its reductions only) or run fewer steps"
+            )
     start = time.perf_counter()
     kwargs: dict[str, Any] = {}
     if progress is not None:
@@ -320,8 +335,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     }  # fmt: skip
     summary["us_per_vehicle_step"] = 1e6 * timing.get("run_s", 0.0) / vs
     summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
-    if args.out is not None:
-        out = _output_folder(args.out)
+    if out is not None:
         res.save(out / "result.json")
         if res.result.has_series:
             res.plot(out / "result.png")

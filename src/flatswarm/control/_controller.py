@@ -256,21 +256,24 @@ class FlatnessController(AbstractController):
         return jax.vmap(self.agent_input)(views)
 
     def comm_info(self, X: Array, nb: Neighbours | None = None) -> dict[str, Array]:
-        """``comm`` (N,) int32 and ``valid`` (N,) bool at X, on the model's neighbour lists."""
+        """``comm`` (N,) int32 (−1 where not counted: a dense coupling, or a lower-triangular one
+        beyond ``BITSET_MAX_N``), ``valid`` (N,) bool and ``comm_over`` (a padded set of more than
+        ``SET_CAPACITY`` was cut) at X, on the model's neighbour lists."""
         cpl, P, N = self.model.coupling, self.model.params, self.model.n
         if cpl is None:
             return {"comm": jnp.zeros(N, jnp.int32), "valid": jnp.ones(N, bool)}
         valid = cpl.order_ok(X, nb, P)
+        unknown = jnp.full(N, -1, jnp.int32)  # -1: not counted (reported as unknown)
         if not cpl.is_pairwise:
-            return {"valid": valid}
+            return {"comm": unknown, "valid": valid}
         if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
-            return {"valid": valid}
+            return {"comm": unknown, "valid": valid}
         struct = cpl.structure_of(X, nb)
-        sizes, _ = _graph.set_sizes(
+        sizes, over = _graph.set_sizes(
             struct.idx, cpl.edges(X, struct, P), self.model.r, cpl.read_map(self.model.r),
             cpl.structure,
         )  # fmt: skip
-        return {"comm": sizes - 1, "valid": valid}
+        return {"comm": sizes - 1, "valid": valid, "comm_over": over}
 
     # -- one agent ------------------------------------------------------------------------
     def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._coupling import Coupling
-from .._neighbours import CapacityError
+from .._neighbours import CapacityError, all_others
 from .._network import Network
 from .._result import SimulationResult
 from .._simulator import Record, finish, rollout
@@ -60,10 +60,17 @@ MAX_RERUNS = 2
 
 @dataclass(frozen=True)
 class Capacities:
-    """Neighbour-list capacities (K, M, E) of the plant and of the controller model."""
+    """Neighbour-list capacities (K, M, E) of the plant and of the controller model, and the
+    lists' skin [m] (rebuild margin)."""
 
     plant: tuple[int, int, int | None] = (16, 8, None)
     model: tuple[int, int, int | None] = (16, 8, None)
+    skin: float = 0.2
+
+
+def default_skin(sc: Scenario) -> float:
+    """0.2 m, or more for fast runs: a plant list must outlast twice a step's move (v·τ)."""
+    return max(0.2, 8.0 * sc.speed * sc.dt)
 
 
 def _grow(need: tuple[int, ...]) -> tuple[int, int, int]:
@@ -74,14 +81,15 @@ def _grow(need: tuple[int, ...]) -> tuple[int, int, int]:
 def size_capacities(sc: Scenario) -> Capacities:
     """Capacities from the neighbours seen along the reference (plus a margin), or the
     scenario's fixed ``capacity``. Cheap next to a run: a few searches of O(N log N)."""
+    skin = default_skin(sc)
     if sc.capacity is not None:
-        fixed = (sc.capacity, sc.capacity, None)
-        return Capacities(fixed, fixed)
+        fixed = (sc.capacity, max(sc.capacity, 8), None)
+        return Capacities(fixed, fixed, skin)
     ref = reference(sc)
     ts = jnp.linspace(0.0, sc.duration, SIZING_SAMPLES)
     Ys = jax.jit(jax.vmap(lambda t: ref(t)[0][:, 0]))(ts)
     found = {}
-    big = (64, 64, None)
+    big = Capacities((64, 64, None), (64, 64, None), skin)
     for key, cpl in (("plant", _plant_coupling(sc, big)), ("model", _model(sc, big))):
         cells = None if cpl is None else cpl.neighbours
         if cells is None:
@@ -103,32 +111,35 @@ def size_capacities(sc: Scenario) -> Capacities:
                 break
             M = min(4 * need[1], sc.vehicles)
         found[key] = _grow(need)
-    return Capacities(found["plant"], found["model"])
+    return Capacities(found["plant"], found["model"], skin)
 
 
-def _plant_coupling(sc: Scenario, cap: tuple[int, int, int | None]) -> Coupling:
+def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coupling:
     params = load_quadrotor_params(rho=sc.rho)
     reach = sc.reach()
     if reach is None:
         return downwash_coupling(params, mode="exact", torque=sc.torque)
+    cap = caps.plant if role == "plant" else caps.model
+    # The plant sums block by block over its padded rows, so it keeps no edge list.
     return downwash_coupling(
         params, mode="exact", torque=sc.torque, reach=reach, capacity=cap[0],
-        cell_capacity=cap[1], edge_capacity=cap[2],
+        cell_capacity=cap[1], edge_capacity=None if role == "plant" else cap[2], skin=caps.skin,
     )  # fmt: skip
 
 
-def _model(sc: Scenario, cap: tuple[int, int, int | None], cutoff: Any = None) -> Coupling | None:
+def _model(sc: Scenario, caps: Capacities, cutoff: Any = None) -> Coupling | None:
     if sc.controller == "nominal":
         return None
     if sc.controller == "exact":
-        return _plant_coupling(sc, cap)
+        return _plant_coupling(sc, caps, "model")
+    cap = caps.model
     params = load_quadrotor_params(rho=sc.rho)
     cut = sc.cutoff if cutoff is None else cutoff
     if sc.vehicles <= ALL_PAIRS_MAX or (cutoff is not None and isinstance(cutoff, jax.Array)):
         return downwash_coupling(params, mode="approximate", cutoff=cut, torque=sc.torque)
     return downwash_coupling(
         params, mode="approximate", cutoff=cut, torque=sc.torque, capacity=cap[0],
-        cell_capacity=cap[1], edge_capacity=cap[2],
+        cell_capacity=cap[1], edge_capacity=cap[2], skin=caps.skin,
     )  # fmt: skip
 
 
@@ -140,7 +151,7 @@ def plant_network(sc: Scenario, caps: Capacities | None = None) -> Network:
     the test suite validates these very constructions.
     """
     params = load_quadrotor_params(rho=sc.rho)
-    cpl = _plant_coupling(sc, (caps or Capacities()).plant)
+    cpl = _plant_coupling(sc, caps or Capacities())
     return Network(
         planar_quadrotor(params), n=sc.vehicles, coupling=cpl,
         params=vehicle_params(params, sc.vehicles), validate=False,
@@ -155,7 +166,7 @@ def model_coupling(
     The approximate model sums over neighbour lists above ``ALL_PAIRS_MAX`` vehicles (its
     cut-off box is its support); a traced cut-off (a sweep) always sums over all pairs.
     """
-    return _model(sc, (caps or Capacities()).model, cutoff)
+    return _model(sc, caps or Capacities(), cutoff)
 
 
 def controller(
@@ -191,8 +202,13 @@ def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array],
     def thrust(X: Array, U: Array) -> Array:
         return X[:, 2, 0]
 
+    # All pairs up to ALL_PAIRS_MAX (the reach is inside pair, and no list can overflow); above,
+    # a fresh list per call (channels are off there by default).
+    everyone = all_others(plant.n) if plant.n <= ALL_PAIRS_MAX else None
+
     def downwash(X: Array, U: Array) -> Array:
-        return cpl.eval(X, P)[:, 1, 1] * P["mass"]  # a fresh neighbour list, if it has one
+        # All pairs (the reach is inside pair): a list here would go unchecked for overflow.
+        return cpl.eval(X, P, everyone)[:, 1, 1] * P["mass"]
 
     return {"thrust": thrust, "downwash": downwash}
 
@@ -340,8 +356,11 @@ def simulate(
             if sc.capacity is not None or reruns >= MAX_RERUNS:
                 raise
             grown = {k: _grow(v[:3]) for k, v in exc.needed.items()}
+            stale = any(v[3] for v in exc.needed.values())
             caps = Capacities(
-                plant=grown.get("plant", caps.plant), model=grown.get("model", caps.model)
+                plant=grown.get("plant", caps.plant),
+                model=grown.get("model", caps.model),
+                skin=2.0 * caps.skin if stale else caps.skin,
             )
             reruns += 1
             continue
