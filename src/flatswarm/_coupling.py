@@ -197,22 +197,20 @@ class Coupling:
 
     def neighbour_sum(self, X: JointState, nb: Neighbours, P: Any = None) -> Array:
         """Σ over each row's padded candidates of ``pair`` (the orders others read only)."""
-        N = X.shape[0]
-        Pn = P if P is not None else jnp.zeros(N)
-        Xj = self.gather_others(X, nb.idx)
-        Pj = jax.tree_util.tree_map(lambda a: a[nb.idx], Pn)
-        terms = jax.vmap(jax.vmap(self._pair, in_axes=(0, None, 0, None)))(Xj, X, Pj, Pn)
-        return jnp.sum(jnp.where(nb.mask[..., None, None], terms, 0.0), axis=1)
+        return self.rows_sum(X, None, nb.idx, nb.mask, P)
 
-    def rows_sum(self, X: JointState, rows: Array, idx: Array, mask: Array, P: Any = None) -> Array:
-        """Δ of the given rows (B,) from their padded candidates idx, mask (B, K): (B, r, m)."""
+    def rows_sum(
+        self, X: JointState, rows: Array | None, idx: Array, mask: Array, P: Any = None
+    ) -> Array:
+        """Δ of the given rows (B,) (None: all) from their padded candidates idx, mask (B, K)."""
         N = X.shape[0]
         Pn = P if P is not None else jnp.zeros(N)
         Xj = self.gather_others(X, idx)
         Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
-        Pi = jax.tree_util.tree_map(lambda a: a[rows], Pn)
+        Xi = X if rows is None else X[rows]
+        Pi = Pn if rows is None else jax.tree_util.tree_map(lambda a: a[rows], Pn)
         inner = jax.vmap(self._pair, in_axes=(0, None, 0, None))
-        terms = jax.vmap(inner)(Xj, X[rows], Pj, Pi)
+        terms = jax.vmap(inner)(Xj, Xi, Pj, Pi)
         return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
 
     def blocked_delta(
