@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from .._errors import FlatswarmError
@@ -44,6 +43,8 @@ class LQRWeights:
 
 def flat_lqr_gain(r: int, m: int, weights: LQRWeights | None = None) -> np.ndarray:
     """Optimal gain K (m, r m) for the Brunovsky chain, from ``control.lqr``."""
+    import control  # here, not at import: python-control costs a vehicle's process a second
+
     w = weights or LQRWeights()
     A, B = brunovsky(r, m)
     try:

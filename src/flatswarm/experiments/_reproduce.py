@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from . import _figures
 from ._scenario import Scenario
 from ._simulation import CrossingResult, simulate, simulate_cutoffs
 
@@ -69,6 +68,8 @@ def reproduce(
     out: Path, *, quick: bool = False, progress: bool = True, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
     """Run everything; write ``out/results.json``, the figures and animations; return results."""
+    from . import _figures  # matplotlib only when figures are drawn
+
     out.mkdir(parents=True, exist_ok=True)
     cutoffs = SWEEP_QUICK if quick else SWEEP_FULL
     base = Scenario(vehicles=4, cutoff=(0.5, 2.5))

@@ -170,9 +170,13 @@ def model_coupling(
 
 
 def controller(
-    sc: Scenario, cutoff: Array | tuple[float, float] | None = None, caps: Capacities | None = None
+    sc: Scenario,
+    cutoff: Array | tuple[float, float] | None = None,
+    caps: Capacities | None = None,
+    gain: Any = None,
 ) -> FlatnessController:
-    """Algorithm 1 with the scenario's model, gains and measurement."""
+    """Algorithm 1 with the scenario's model, gains and measurement (``gain``: a gain matrix
+    (m, r·m) instead of the scenario's LQR weights, e.g. one computed elsewhere)."""
     params = load_quadrotor_params(rho=sc.rho)
     model = Network(
         planar_quadrotor(params), n=sc.vehicles,
@@ -184,7 +188,8 @@ def controller(
         if sc.measurement == "sensor"
         else ModelBased()
     )
-    return FlatnessController(model, gain=LQRWeights(sc.lqr_q, sc.lqr_r), measurement=meas)
+    weights = LQRWeights(sc.lqr_q, sc.lqr_r) if gain is None else gain
+    return FlatnessController(model, gain=weights, measurement=meas)
 
 
 def initial_state(sc: Scenario, plant: Network | None = None) -> Array:
