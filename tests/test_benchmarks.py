@@ -15,7 +15,11 @@ CASES = {
     "bench_network.py": ["--quick"],
     "bench_scale.py": ["--quick"],
     "bench_neighbours.py": ["--quick"],
+    "bench_runtime.py": ["--quick"],
 }
+#: Smoke tests that spawn many processes or run several closed loops: in ``make test-all`` only
+#: (their libraries are tested directly in make test; keeps make test within its budget).
+SLOW = {"bench_scale.py", "bench_runtime.py"}
 
 
 def test_every_benchmark_has_a_case() -> None:
@@ -23,7 +27,9 @@ def test_every_benchmark_has_a_case() -> None:
 
 
 @pytest.mark.timeout(600)
-@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(CASES)]
+)
 def test_benchmark_quick(name: str) -> None:
     proc = subprocess.run(
         [sys.executable, str(BENCH / name), *CASES[name]],

@@ -392,7 +392,7 @@ def test_full_stdout(args: list[str]) -> None:
         (["demo", "--vehicles", "0"], "argument --vehicles"),
         (["demo", "--vehicles", "-2"], "argument --vehicles"),
         ([], "required: command"),
-        (["fly"], "invalid choice: 'fly'"),
+        (["hover"], "invalid choice: 'hover'"),
     ],
 )
 def test_option_values(args: list[str], needle: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -252,6 +252,7 @@ def test_truncated_plant_quick() -> None:
     assert np.max(np.abs(da - dn)) < 0.6 * np.max(np.abs(da))
 
 
+@pytest.mark.slow  # 30 s: a subprocess with 4 host devices; in make test-all
 def test_sharded_equals_unsharded() -> None:
     code = textwrap.dedent(
         """

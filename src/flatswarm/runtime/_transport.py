@@ -1,0 +1,126 @@
+"""Zenoh sessions and the key space ``flatswarm/<run>/<vehicle>/<kind>``.
+
+Defaults keep everything on this host: peer mode, TCP on 127.0.0.1 only, multicast scouting
+off, explicit listen and connect endpoints. The launcher listens; every vehicle connects to it
+(and, as a peer, listens on an ephemeral loopback port that gossip tells the others, so peers
+talk directly). For larger N the launcher opens its session as a router and the vehicles connect
+as clients: one hub instead of a full mesh of N² links.
+
+Keys (``<vehicle>`` is the vehicle the data is about, ``world`` for the world):
+
+* ``flatswarm/<run>/<i>/meas``  world → i: its measurement and member list, per tick;
+* ``flatswarm/<run>/<i>/mocap`` world → i: its members' states (``model`` measurement);
+* ``flatswarm/<run>/<i>/zv``    i → neighbours: (z^i, v^i); also a queryable of the latest;
+* ``flatswarm/<run>/<i>/u``     i → world: u^i;
+* ``flatswarm/<run>/<i>/alive`` liveliness token of vehicle i (``world/alive`` of the world);
+* ``flatswarm/<run>/world/stop`` the end of the run.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+from typing import Any
+
+from .._errors import FlatswarmError
+
+PREFIX = "flatswarm"
+#: Above this many vehicles the launcher is a Zenoh router and vehicles are its clients.
+ROUTER_ABOVE = 16
+_ENDPOINT = re.compile(r"^(tcp|udp|quic|tls|unixsock-stream)/.+$")
+_RUN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_ID = re.compile(r"0|[1-9][0-9]{0,8}", re.ASCII)
+
+
+def key(run: str, vehicle: int | str, kind: str) -> str:
+    """``flatswarm/<run>/<vehicle>/<kind>``."""
+    return f"{PREFIX}/{run}/{vehicle}/{kind}"
+
+
+def check_run_id(run: str) -> str:
+    """A run id is one key segment: 1–64 letters, digits, '-' or '_'."""
+    if not isinstance(run, str) or not _RUN.match(run):
+        raise FlatswarmError(
+            f"run id must be 1-64 letters, digits, '-' or '_' (one key segment), got {run!r}"
+        )
+    return run
+
+
+def check_endpoint(endpoint: str) -> str:
+    """A Zenoh endpoint such as ``tcp/127.0.0.1:7447``, with a fixed port (the vehicles are told
+    where to connect)."""
+    if not isinstance(endpoint, str) or not _ENDPOINT.match(endpoint) or len(endpoint) > 200:
+        raise FlatswarmError(
+            "argument --listen: expected a Zenoh endpoint such as tcp/127.0.0.1:7447, got "
+            f"{endpoint!r}"
+        )
+    port = endpoint.rsplit(":", 1)[-1] if ":" in endpoint.split("/", 1)[1] else ""
+    if endpoint.split("/", 1)[0] in ("tcp", "udp", "quic", "tls") and (
+        not port.isdigit() or not 0 < int(port) < 65536
+    ):
+        raise FlatswarmError(
+            f"argument --listen: the endpoint needs a port in 1..65535, got {endpoint!r}"
+        )
+    return endpoint
+
+
+def connect_to(listen: str) -> str:
+    """Where local vehicles connect for a launcher listening on ``listen`` (an unspecified
+    address such as 0.0.0.0 is reached on loopback)."""
+    for anyaddr in ("0.0.0.0", "[::]"):
+        if f"/{anyaddr}:" in listen:
+            return listen.replace(anyaddr, "127.0.0.1" if anyaddr == "0.0.0.0" else "[::1]")
+    return listen
+
+
+def vehicle_id(segment: str, n: int) -> int:
+    """The vehicle a key segment names (canonical decimal in 0..n-1), or -1."""
+    if _ID.fullmatch(segment) is None:
+        return -1
+    i = int(segment)
+    return i if i < n else -1
+
+
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    """A TCP endpoint on a port that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        port = s.getsockname()[1]
+    return f"tcp/{host}:{port}"
+
+
+def config(mode: str, listen: list[str], connect: list[str]) -> Any:
+    """A Zenoh config: ``mode`` (peer, router or client), explicit endpoints, no multicast."""
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+def open_session(mode: str, listen: list[str], connect: list[str]) -> Any:
+    """An open Zenoh session, or a :class:`FlatswarmError` naming the endpoint."""
+    import zenoh
+
+    try:
+        return zenoh.open(config(mode, listen, connect))
+    except Exception as exc:  # zenoh raises its own ZError on a busy or bad endpoint
+        where = ", ".join(listen or connect)
+        raise FlatswarmError(f"cannot open a Zenoh {mode} session on {where}: {exc}") from None
+
+
+def publisher(session: Any, key_expr: str) -> Any:
+    """A publisher that blocks rather than drops when a queue is full: a lost measurement or
+    input would stall a lockstep tick until its timeout."""
+    import zenoh
+
+    return session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def payload(sample: Any) -> bytes:
+    """The bytes of a Zenoh sample."""
+    return bytes(sample.payload.to_bytes())

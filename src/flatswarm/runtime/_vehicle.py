@@ -1,0 +1,532 @@
+"""One vehicle's process: Algorithm 1 over Zenoh.
+
+Per tick k: take its measurement (and, for the ``model`` measurement, its members' states from
+the motion-capture feed ``mocap``), form z^i and v^i, publish (z^i, v^i), gather the (z^j, v^j)
+of its members, compute u^i = Ψ^i and publish it to the world.
+
+Members come from the world's measurement message: the world plays the vehicle's neighbour
+sensor (its model's in-neighbours at the current state). A vehicle subscribes to each member's
+(z, v) key when it first appears, and, because a subscription declared late can miss a message
+already sent, asks that member's queryable for its latest (z, v) once. Members whose liveliness
+token is gone are dropped from the information set.
+
+Missing data: a member whose (z, v) for tick k has not arrived by the wait bound (lockstep:
+half the tick timeout; real time: 60 % of the period after the measurement), was dropped by
+the loss injection, or is held back by ``--delay`` past that bound, is *missing*: under
+``hold`` the vehicle uses the last (z, v) it received from it, under ``drop`` it leaves it out
+of Ψ^i's model for the tick. Data for a tick already computed is *late*: counted, never used for
+its own tick, and kept as the member's last value under ``hold``.
+
+Run as ``python -m flatswarm.runtime._vehicle SPEC.json I RUN`` (the run id, only so that a
+process list shows which run a vehicle belongs to); it exits by itself when the world
+says stop, when the world's liveliness token vanishes, when its parent dies, or at the
+spec's deadline.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._transport import publisher, vehicle_id
+
+#: Lockstep: a fresh member's (z, v) is asked of its queryable after this wait [s].
+QUERY_AFTER_S = 0.02
+#: Ticks between the young-generation collections a vehicle makes itself (see run_loop).
+GC_EVERY = 100
+#: (z, v) messages kept per member (several are in flight when --delay exceeds a period).
+KEPT_PER_MEMBER = 8
+#: Ticks a former member stays subscribed (a member that comes back costs no new declaration).
+UNSUBSCRIBE_AFTER = 3
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent (the launcher) dies: no orphans."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _mix(*parts: int) -> int:
+    """splitmix64 over the parts: a seeded, order-independent coin for the loss."""
+    h = 0x9E3779B97F4A7C15
+    for p in parts:
+        h = (h ^ (p & 0xFFFFFFFFFFFFFFFF)) * 0xBF58476D1CE4E5B9 & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 31
+        h = (h * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+        h ^= h >> 29
+    return h
+
+
+def lost(seed: int, receiver: int, sender: int, tick: int, p: float) -> bool:
+    """Whether ``receiver`` drops ``sender``'s (z, v) of ``tick`` under loss probability p."""
+    return p > 0 and _mix(seed, receiver, sender, tick) / 2.0**64 < p
+
+
+class Vehicle:
+    """The state of one vehicle's process (see module)."""
+
+    def __init__(self, spec: dict[str, Any], i: int) -> None:
+        from ..experiments._scenario import Scenario
+        from . import _messages as msg
+        from ._program import Program
+        from ._stats import Counters
+
+        self.spec, self.i, self.n = spec, i, int(spec["n"])
+        self.run, self.rh = spec["run"], msg.run_hash(spec["run"])
+        self.opt = spec["options"]
+        sc = Scenario(**_scenario_fields(spec["scenario"]))
+        self.prog = Program(sc, int(spec["K"]), gain=spec["gain"])
+        self.lay = self.prog.layouts
+        self.want_mocap = self.prog.q == 0 and self.prog.coupled
+        self.delayed = float(spec["options"]["delay_ms"]) > 0
+        self.need: set[int] = set()  # members whose (z, v) the main loop still waits for
+        self.msg = msg
+        self.counters = Counters()
+        self.cv = threading.Condition()
+        self.current = -1  # the tick being computed
+        self.meas: dict[int, Any] = {}
+        self.mocap: dict[int, Any] = {}
+        # j -> its last few (tick, z, v, available at), oldest first (several are in flight
+        # when --delay exceeds a period)
+        self.zv: dict[int, list[tuple[int, np.ndarray, np.ndarray, float]]] = {}
+        self.held: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        self.dropped: set[tuple[int, int]] = set()
+        self.dead: set[int] = set()  # tokens seen, then gone
+        self.seen: set[int] = set()
+        self.world_alive = False
+        self.world_seen = False
+        self.stop = False
+        self.latest_zv: bytes | None = None
+        self.subs: dict[int, Any] = {}
+        self.last_member: dict[int, int] = {}
+        self.events = {"held": 0, "left_out": 0, "queries": 0, "nonfinite_u": 0}
+        self.compute: list[float] = []
+        self.phases: list[float] = []
+        self.cpu_s = 0.0  # process CPU (all threads) from the first tick to the last
+
+    # -- Zenoh callbacks (Zenoh's threads) ------------------------------------------------
+    def _reject(self, kind: Any, reason: str, nbytes: int) -> None:
+        self.counters.reject(kind, reason, nbytes)
+
+    def _world_msg(self, kind: Any, sample: Any) -> None:
+        from ._transport import payload
+
+        data = payload(sample)
+        try:
+            rec = self.msg.decode(
+                self.lay, kind, data, run=self.rh, senders=(self.msg.WORLD,),
+                expect_sender=None, n=self.n,
+            )  # fmt: skip
+        except self.msg.Rejected as exc:
+            self._reject(kind, exc.reason, len(data))
+            return
+        tick = int(rec["tick"])
+        with self.cv:
+            if tick <= self.current or tick >= self.prog.steps:
+                self._reject(kind, "tick", len(data))
+                return
+            (self.meas if kind is self.msg.Kind.MEAS else self.mocap)[tick] = rec
+            self.counters.add(kind, "received", len(data))
+            if tick in self.meas and (not self.want_mocap or tick in self.mocap):
+                self.cv.notify_all()  # wake the main loop once per tick, not per message
+
+    def _zv(self, sample: Any) -> None:
+        from ._transport import payload
+
+        Kind = self.msg.Kind
+        data = payload(sample)
+        parts = str(sample.key_expr).split("/")
+        j = vehicle_id(parts[2], self.n) if len(parts) == 4 else -1
+        try:
+            rec = self.msg.decode(
+                self.lay, Kind.ZV, data, run=self.rh, senders=range(self.n), expect_sender=j,
+                n=self.n,
+            )  # fmt: skip
+        except self.msg.Rejected as exc:
+            self._reject(Kind.ZV, exc.reason, len(data))
+            return
+        tick = int(rec["tick"])
+        with self.cv:
+            if tick > self.current + KEPT_PER_MEMBER or tick >= self.prog.steps:
+                self._reject(Kind.ZV, "tick", len(data))
+                return
+            if (j, tick) in self.dropped:
+                return  # a second copy (a query's reply) of a message already dropped
+            if lost(int(self.opt["seed"]), self.i, j, tick, float(self.opt["loss"])):
+                self.dropped.add((j, tick))
+                self.counters.add(Kind.ZV, "dropped", len(data))
+                self._satisfied(j, tick)
+                return
+            kept = self.zv.setdefault(j, [])
+            if any(e[0] == tick for e in kept):
+                return  # a duplicate (subscription and query both delivered it)
+            self.counters.add(Kind.ZV, "received", len(data))
+            avail = time.monotonic() + float(self.opt["delay_ms"]) / 1e3
+            z, v = np.array(rec["z"]), np.array(rec["v"])
+            if tick < self.current:
+                self.counters.add(Kind.ZV, "late")
+            kept.append((tick, z, v, avail))
+            kept.sort(key=lambda e: e[0])
+            del kept[:-KEPT_PER_MEMBER]
+            if not self.delayed:
+                self._satisfied(j, tick)
+
+    def _satisfied(self, j: int, tick: int) -> None:
+        # Wake the main loop once, when the last member it waits for is in (under self.cv).
+        if tick == self.current and j in self.need:
+            self.need.discard(j)
+            if not self.need:
+                self.cv.notify_all()
+
+    def _liveliness(self, sample: Any) -> None:
+        import zenoh
+
+        parts = str(sample.key_expr).split("/")
+        if len(parts) != 4 or parts[1] != self.run:
+            return
+        gone = sample.kind == zenoh.SampleKind.DELETE
+        with self.cv:
+            if parts[2] == "world":
+                self.world_alive = not gone
+                self.world_seen = self.world_seen or not gone
+            elif vehicle_id(parts[2], self.n) >= 0:
+                j = vehicle_id(parts[2], self.n)
+                if gone and j in self.seen:
+                    self.dead.add(j)
+                self.seen.add(j)
+            self.cv.notify_all()
+
+    def _stop(self, sample: Any) -> None:
+        from ._transport import payload
+
+        data = payload(sample)
+        try:
+            self.msg.decode(self.lay, self.msg.Kind.STOP, data, run=self.rh,
+                            senders=(self.msg.WORLD,), expect_sender=None, n=self.n)  # fmt: skip
+        except self.msg.Rejected as exc:
+            self._reject(self.msg.Kind.STOP, exc.reason, len(data))
+            return
+        with self.cv:
+            self.counters.add(self.msg.Kind.STOP, "received", len(data))
+            self.stop = True
+            self.cv.notify_all()
+
+    def _hello(self, query: Any) -> None:
+        query.reply(query.key_expr, b"ready")
+
+    def _query(self, query: Any) -> None:
+        data = self.latest_zv
+        if data is not None:
+            query.reply(query.key_expr, data)
+
+    # -- main loop ------------------------------------------------------------------------
+    def _subscribe(self, session: Any, members: list[int], tick: int) -> None:
+        from ._transport import key
+
+        for j in members:
+            self.last_member[j] = tick
+            if j != self.i and j not in self.subs:
+                self.subs[j] = session.declare_subscriber(key(self.run, j, "zv"), self._zv)
+        for j in [j for j, t in self.last_member.items() if tick - t > UNSUBSCRIBE_AFTER]:
+            sub = self.subs.pop(j, None)
+            if sub is not None:
+                sub.undeclare()
+            del self.last_member[j]
+
+    def _ask(self, session: Any, j: int) -> None:
+        from ._transport import key
+
+        self.events["queries"] += 1
+        session.get(key(self.run, j, "zv"), self._reply, timeout=1.0)
+
+    def greet(self, session: Any, members: list[int]) -> None:
+        """Wait (bounded by the spec's deadline) until each member's ``hello`` answers."""
+        from ._transport import key
+
+        end = time.monotonic() + float(self.spec["deadline_s"])
+        for j in members:
+            while time.monotonic() < end:
+                replies = session.get(key(self.run, j, "hello"), timeout=1.0)
+                if any(getattr(r, "ok", None) is not None for r in replies):
+                    break
+                time.sleep(0.05)
+
+    def _reply(self, reply: Any) -> None:
+        ok = getattr(reply, "ok", None)
+        if ok is not None:
+            self._zv(ok)
+
+    def _wait_world(self, deadline: float) -> int | None:
+        """The next tick's measurement (and mocap), or None when the run is over."""
+        want_mocap = self.want_mocap
+        with self.cv:
+            while True:
+                # the newest complete measurement: one lost in transit must not stall us
+                ready = [k for k in self.meas if not want_mocap or k in self.mocap]
+                if ready:
+                    return max(ready)
+                if self.stop or (self.world_seen and not self.world_alive):
+                    return None
+                if time.monotonic() > deadline or os.getppid() != self.spec["launcher_pid"]:
+                    return None
+                self.cv.wait(0.2)
+
+    def run_loop(self, session: Any) -> int:
+        from ._transport import key
+
+        Kind, enc = self.msg.Kind, self.msg.encode
+        p, i, lay = self.prog, self.i, self.lay
+        pub_zv = publisher(session, key(self.run, i, "zv"))
+        pub_u = publisher(session, key(self.run, i, "u"))
+        rate = self.opt["rate"]
+        wait_bound = 0.5 * float(self.opt["tick_timeout"]) if rate is None else 0.6 / float(rate)
+        hold = self.opt["on_missing"] == "hold"
+        end = time.monotonic() + float(self.spec["deadline_s"])
+        xi = None
+        K, r, m = p.K, p.r, p.m
+        cpu0 = None
+        # No collector pauses inside a tick: what start-up made is frozen, young garbage is
+        # collected every GC_EVERY ticks, between ticks.
+        gc.freeze()
+        gc.disable()
+        while True:
+            if len(self.compute) % GC_EVERY == GC_EVERY - 1:
+                gc.collect(0)
+            tick = self._wait_world(end)
+            if tick is None:
+                break
+            t0 = time.monotonic()
+            if cpu0 is None:
+                cpu0 = time.process_time()
+            with self.cv:
+                self.current = tick
+                meas = self.meas.pop(tick)
+                mocap = self.mocap.pop(tick, None)
+                for old in [k for k in self.meas if k < tick]:
+                    del self.meas[old]
+                for old in [k for k in self.mocap if k < tick]:
+                    del self.mocap[old]
+                self.dropped = {d for d in self.dropped if d[1] >= tick - 1}
+                dead = set(self.dead)
+            count = int(meas["count"])
+            ids = np.array(meas["ids"], np.int32)
+            members = [int(j) for j in ids[:count] if int(j) == i or int(j) not in dead]
+            if p.coupled:
+                self._subscribe(session, members, tick)
+            t = np.float64(tick * p.dt)
+            if p.q:
+                truth = np.array(meas["truth"])
+                if xi is None:
+                    xi = p.observer_init(truth)
+                z, v, xi_next = p.measure_sensor(np.int32(i), truth, xi, t)
+            else:
+                # Λ^i from the members' states of the motion-capture feed; padding: itself
+                xs = np.broadcast_to(np.array(meas["x"]), (K, r, m)).copy()
+                lam_ids = np.full(K, i, np.int32)
+                mask = np.zeros(K, bool)
+                mask[0] = True
+                if mocap is not None:
+                    c = int(mocap["count"])
+                    xs[:c], lam_ids[:c], mask[:c] = mocap["x"], mocap["ids"], True
+                z, v = p.measure_model(np.int32(i), lam_ids, mask, xs, t)
+            z, v = np.asarray(z), np.asarray(v)
+            zs = np.broadcast_to(z, (K, r, m)).copy()
+            vs = np.broadcast_to(v, (K, m)).copy()
+            slot_ids = np.full(K, i, np.int32)
+            slot_mask = np.zeros(K, bool)
+            slot_ids[0], slot_mask[0] = i, True
+            if p.coupled:
+                self.phases.append(time.monotonic() - t0)
+                data = enc(lay, Kind.ZV, self.rh, i, tick, z=z, v=v)
+                self.latest_zv = data
+                pub_zv.put(data)
+                self.counters.add(Kind.ZV, "sent", len(data))
+                others = [j for j in members if j != i]
+                got = self._gather(session, others, tick, t0 + wait_bound)
+                self.phases.append(time.monotonic() - t0)
+                s = 1
+                for j in others:
+                    val = got.get(j)
+                    if val is None and hold and j in self.held:
+                        val = self.held[j][1:]
+                        self.events["held"] += 1
+                    if val is None:
+                        self.events["left_out"] += 1
+                        continue
+                    slot_ids[s], slot_mask[s] = j, True
+                    zs[s], vs[s] = val
+                    s += 1
+            u = np.asarray(p.control(np.int32(i), slot_ids, slot_mask, zs, vs))
+            if p.q:
+                xi = xi_next
+            if not np.all(np.isfinite(u)):
+                self.events["nonfinite_u"] += 1
+                self.compute.append(time.monotonic() - t0)
+                continue  # never send a NaN: the world holds this vehicle's last input
+            data = enc(lay, Kind.U, self.rh, i, tick, u=u)
+            pub_u.put(data)
+            self.counters.add(Kind.U, "sent", len(data))
+            self.compute.append(time.monotonic() - t0)
+        if cpu0 is not None:
+            self.cpu_s = time.process_time() - cpu0
+        return 0
+
+    def _gather(
+        self, session: Any, others: list[int], tick: int, until: float
+    ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """The members' (z, v) of ``tick`` that arrive by ``until`` (monotonic time)."""
+        got: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        backoff = QUERY_AFTER_S
+        asked_at = time.monotonic() + backoff
+        pending = set(others)
+        with self.cv:
+            self.need = set(pending)
+            for j in others:
+                if self._entry(j, tick) is not None or (j, tick) in self.dropped:
+                    self.need.discard(j)
+            while pending:
+                now = time.monotonic()
+                soonest = until
+                for j in list(pending):
+                    e = self._entry(j, tick)
+                    if e is not None:
+                        if e[3] <= now:
+                            got[j] = (e[1], e[2])
+                            self.held[j] = (tick, e[1], e[2])
+                            pending.discard(j)
+                        else:
+                            soonest = min(soonest, e[3])
+                    elif (j, tick) in self.dropped or j in self.dead:
+                        pending.discard(j)
+                if not pending or now >= until:
+                    break
+                if now >= asked_at:
+                    # A subscription declared late (or not yet known to its publisher) can miss
+                    # a message: ask the members still pending for their latest, with backoff,
+                    # outside the lock (Zenoh's threads need it to deliver).
+                    ask = [j for j in pending if self._entry(j, tick) is None]
+                    self.cv.release()
+                    try:
+                        for j in ask:
+                            self._ask(session, j)
+                    finally:
+                        self.cv.acquire()
+                    backoff *= 2.0
+                    asked_at = now + backoff
+                if self.need or self.delayed:
+                    self.cv.wait(max(1e-4, min(soonest, asked_at, until) - now))
+            now = time.monotonic()
+            for j in pending:
+                if self._entry(j, tick) is not None:
+                    self.counters.add(self.msg.Kind.ZV, "late")  # arrived, but delayed past us
+                # hold keeps the freshest value that has arrived, even one that came late
+                ready = [e for e in self.zv.get(j, []) if e[3] <= now]
+                if ready and (j not in self.held or self.held[j][0] < ready[-1][0]):
+                    self.held[j] = ready[-1][:3]
+        return got
+
+    def _entry(self, j: int, tick: int) -> tuple[int, np.ndarray, np.ndarray, float] | None:
+        for e in self.zv.get(j, ()):
+            if e[0] == tick:
+                return e
+        return None
+
+
+def _scenario_fields(d: dict[str, Any]) -> dict[str, Any]:
+    out = dict(d)
+    for k in ("cutoff", "plant_reach", "altitudes"):
+        if isinstance(out.get(k), list):
+            out[k] = tuple(out[k])
+    return out
+
+
+def configure_cache(cache_dir: str) -> None:
+    """JAX's persistent compilation cache, for every compile of this process."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", cache_dir)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def main(argv: list[str]) -> int:
+    _die_with_parent()
+    spec_path, i = argv[0], int(argv[1])
+    spec = json.loads(Path(spec_path).read_text())
+    if os.getppid() != spec["launcher_pid"]:
+        return 1
+    if i in spec.get("fail_at_start", []):  # a test hook: a vehicle that dies at start-up
+        print(f"vehicle {i}: failing at start-up as asked (fail_at_start)", flush=True)
+        return 1
+    configure_cache(spec["cache_dir"])
+    import jax
+
+    # A vehicle's calls are tiny: run them on this thread, not through XLA's dispatch thread
+    # (half the CPU of a tick, measured).
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    import flatswarm  # noqa: F401  (float64)
+
+    from ._transport import key, open_session
+
+    veh = Vehicle(spec, i)
+    veh.prog.warm_vehicle()
+    if i == 0:  # the compilation cache is filled: the launcher starts the others now
+        Path(spec["report_dir"], "warm").touch()
+    mode = spec["mode"]
+    session = open_session(mode, ["tcp/127.0.0.1:0"] if mode == "peer" else [], [spec["endpoint"]])
+    code = 1
+    try:
+        run = spec["run"]
+        session.declare_subscriber(
+            key(run, i, "meas"), lambda s: veh._world_msg(veh.msg.Kind.MEAS, s)
+        )
+        session.declare_subscriber(
+            key(run, i, "mocap"), lambda s: veh._world_msg(veh.msg.Kind.MOCAP, s)
+        )
+        session.declare_subscriber(key(run, "world", "stop"), veh._stop)
+        session.declare_queryable(key(run, i, "zv"), veh._query)
+        session.declare_queryable(key(run, i, "hello"), veh._hello)
+        session.liveliness().declare_subscriber(
+            key(run, "*", "alive"), veh._liveliness, history=True
+        )
+        # Members of tick 0, subscribed before this vehicle says it is ready.
+        for j in spec.get("initial_members", {}).get(str(i), []):
+            if j != i:
+                veh.subs[j] = session.declare_subscriber(key(run, j, "zv"), veh._zv)
+                veh.last_member[j] = 0
+        # Ready only once every initial member answers: its reply comes over the link our
+        # subscriptions went out on, so its publications of tick 0 will reach us.
+        veh.greet(session, [j for j in spec.get("initial_members", {}).get(str(i), []) if j != i])
+        token = session.liveliness().declare_token(key(run, i, "alive"))
+        code = veh.run_loop(session)
+        report = {
+            "vehicle": i, "counters": veh.counters.snapshot(), "events": veh.events,
+            "compute_s": veh.compute, "phases": veh.phases,
+            "cpu_s": veh.cpu_s, "ticks": len(veh.compute),
+        }  # fmt: skip
+        out = Path(spec["report_dir"]) / f"vehicle-{i}.json"
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(report))
+        tmp.replace(out)
+        token.undeclare()
+    finally:
+        session.close()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
