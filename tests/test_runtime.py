@@ -329,10 +329,12 @@ def test_fly_ten_percent_loss_costs_at_most_twice(on_missing: str) -> None:
     zv, ev = res.stats["messages"]["zv"], res.stats["events"]
     assert 0.07 < zv["dropped"] / (zv["dropped"] + zv["received"]) < 0.13
     assert res.e_pos <= 2 * clean
+    # each drop from a current member is held or left out (a few come from members that just
+    # left, still subscribed for UNSUBSCRIBE_AFTER ticks)
     if on_missing == "hold":
-        assert ev["held"] > 0.8 * zv["dropped"]
+        assert ev["held"] > 0.9 * zv["dropped"] and ev["left_out"] < 0.1 * zv["dropped"]
     else:
-        assert ev["held"] == 0 and ev["left_out"] >= zv["dropped"]
+        assert ev["held"] == 0 and ev["left_out"] > 0.9 * zv["dropped"]
 
 
 @pytest.mark.slow
