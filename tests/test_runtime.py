@@ -266,6 +266,7 @@ def test_fly_n3_matches_simulate_and_survives_garbage() -> None:
     # the outside session observed the key space
     assert {"0/meas", "1/zv", "2/u"} <= seen["keys"]
     assert res.stats["missed_deadlines"] == 0 and res.stats["dead"] == []
+    assert res.stats["lockstep_complete"] is True
     assert _vehicles_of(run) == []
 
 
@@ -288,6 +289,7 @@ def test_fly_n3_loss_and_kill() -> None:
     assert res.stats["events"]["held"] >= expect - 2  # hold: each drop but tick 0's held
     assert res.stats["failed"] == [] and _vehicles_of(run) == []
     assert np.all(np.isfinite(res.states[:, :2]))
+    assert res.stats["lockstep_complete"] is False  # the drops were held
 
 
 def test_fly_startup_failure_kills_everyone() -> None:

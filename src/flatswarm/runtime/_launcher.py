@@ -49,6 +49,7 @@ from ._transport import (
     check_run_id,
     connect_to,
     free_endpoint,
+    guarded,
     key,
     payload,
     publisher,
@@ -144,6 +145,7 @@ class _World:
         )
         self.token = session.liveliness().declare_token(key(run, "world", "alive"))
 
+    @guarded
     def _u(self, sample: Any) -> None:
         data = payload(sample)
         parts = str(sample.key_expr).split("/")
@@ -170,6 +172,7 @@ class _World:
             if np.all(self.arrived[self.expect]):
                 self.cv.notify_all()  # once per tick, when the last input is in
 
+    @guarded
     def _alive(self, sample: Any) -> None:
         import zenoh
 
@@ -549,7 +552,7 @@ def _summary(
     vt = max(n * ticks, 1)
     per_kind = {k: {"messages": v["received"] / vt, "bytes": v["bytes_received"] / vt}
                 for k, v in counters.items() if k != "stop"}  # fmt: skip
-    events: dict[str, int] = {}
+    events: dict[str, int] = {"callback_errors": getattr(world, "callback_errors", 0)}
     compute: list[float] = []
     phases: dict[str, list[float]] = {"measure": [], "gather": [], "control": []}
     cpu = []
@@ -594,6 +597,14 @@ def _summary(
         "bytes_per_vehicle_tick": sum(v["bytes"] for v in per_kind.values()),
         "messages_per_vehicle_tick": sum(v["messages"] for v in per_kind.values()),
         "layouts": prog.layouts.describe(),
+        # lockstep and nothing missing: every vehicle used every member's (z, v) of every tick
+        "lockstep_complete": None
+        if opt.rate is not None
+        else (
+            int(body["missed"]) == 0
+            and events.get("left_out", 0) == 0
+            and events.get("held", 0) == 0
+        ),
         "missed_deadlines": int(body["missed"]),
         "missed_at": body["missed_at"],
         "events": events,

@@ -18,9 +18,11 @@ Keys (``<vehicle>`` is the vehicle the data is about, ``world`` for the world):
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import socket
+from collections.abc import Callable
 from typing import Any
 
 from .._errors import FlatswarmError
@@ -119,6 +121,20 @@ def publisher(session: Any, key_expr: str) -> Any:
     import zenoh
 
     return session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def guarded(fn: Callable[..., None]) -> Callable[..., None]:
+    """A Zenoh callback that never raises into Zenoh (whose threads would log a traceback): an
+    unexpected error is counted on the object's ``callback_errors`` and the message dropped."""
+
+    @functools.wraps(fn)
+    def wrapper(self: Any, *args: Any) -> None:
+        try:
+            fn(self, *args)
+        except Exception:
+            self.callback_errors = getattr(self, "callback_errors", 0) + 1
+
+    return wrapper
 
 
 def payload(sample: Any) -> bytes:

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ._transport import publisher, vehicle_id
+from ._transport import guarded, publisher, vehicle_id
 
 #: Lockstep: a fresh member's (z, v) is asked of its queryable after this wait [s].
 QUERY_AFTER_S = 0.02
@@ -122,6 +122,7 @@ class Vehicle:
     def _reject(self, kind: Any, reason: str, nbytes: int) -> None:
         self.counters.reject(kind, reason, nbytes)
 
+    @guarded
     def _world_msg(self, kind: Any, sample: Any) -> None:
         from ._transport import payload
 
@@ -144,6 +145,7 @@ class Vehicle:
             if tick in self.meas and (not self.want_mocap or tick in self.mocap):
                 self.cv.notify_all()  # wake the main loop once per tick, not per message
 
+    @guarded
     def _zv(self, sample: Any) -> None:
         from ._transport import payload
 
@@ -192,6 +194,7 @@ class Vehicle:
             if not self.need:
                 self.cv.notify_all()
 
+    @guarded
     def _liveliness(self, sample: Any) -> None:
         import zenoh
 
@@ -210,6 +213,7 @@ class Vehicle:
                 self.seen.add(j)
             self.cv.notify_all()
 
+    @guarded
     def _stop(self, sample: Any) -> None:
         from ._transport import payload
 
@@ -225,9 +229,11 @@ class Vehicle:
             self.stop = True
             self.cv.notify_all()
 
+    @guarded
     def _hello(self, query: Any) -> None:
         query.reply(query.key_expr, b"ready")
 
+    @guarded
     def _query(self, query: Any) -> None:
         data = self.latest_zv
         if data is not None:
@@ -265,6 +271,7 @@ class Vehicle:
                     break
                 time.sleep(0.05)
 
+    @guarded
     def _reply(self, reply: Any) -> None:
         ok = getattr(reply, "ok", None)
         if ok is not None:
@@ -514,7 +521,8 @@ def main(argv: list[str]) -> int:
         token = session.liveliness().declare_token(key(run, i, "alive"))
         code = veh.run_loop(session)
         report = {
-            "vehicle": i, "counters": veh.counters.snapshot(), "events": veh.events,
+            "vehicle": i, "counters": veh.counters.snapshot(),
+            "events": {**veh.events, "callback_errors": getattr(veh, "callback_errors", 0)},
             "compute_s": veh.compute, "phases": veh.phases,
             "cpu_s": veh.cpu_s, "ticks": len(veh.compute),
         }  # fmt: skip
