@@ -387,3 +387,11 @@ def test_launcher_killed_leaves_no_orphans() -> None:
     while _vehicles_of(run) and time.monotonic() < end:
         time.sleep(0.1)
     assert _vehicles_of(run) == []
+
+
+@pytest.mark.slow
+def test_fly_through_a_router_matches_simulate() -> None:
+    sc = Scenario(vehicles=5, controller="approximate", duration=1.0)
+    res = fly(sc, FlightOptions(router=True))
+    assert res.stats["zenoh"]["mode"] == "router" and res.stats["lockstep_complete"] is True
+    assert np.max(np.abs(res.states - simulate(sc, record=True).states)) <= 1e-9
