@@ -406,13 +406,20 @@ def _cmd_fly(args: argparse.Namespace) -> int:
             f"{summary['ticks_per_s']:.0f} ticks/s, p99 tick {p99}, "
             f"{summary['bytes_per_vehicle_tick']:.0f} B per vehicle-tick, "
             f"{summary['missed_deadlines']} missed deadlines, dead: "
-            f"{[d['vehicle'] for d in summary['dead']]}"
+            + (", ".join(_dead_text(d) for d in summary["dead"]) or "none")
         )
     unplanned = summary["failed"]
     if unplanned:
         _say(f"flatswarm: run failed: vehicles {unplanned} died or exited unasked")
         return 3
     return 0
+
+
+def _dead_text(d: dict[str, Any]) -> str:
+    killed = "" if d.get("killed_at_s") is None else f"killed at {d['killed_at_s']:g} s, "
+    ms = d.get("detection_ms")
+    after = "" if ms is None else f" ({ms:.0f} ms after the kill)"
+    return f"vehicle {d['vehicle']} ({killed}removed at {d.get('detected_at_s', 0):g} s{after})"
 
 
 def _isatty(stream: TextIO) -> bool:

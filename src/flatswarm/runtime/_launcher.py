@@ -438,6 +438,7 @@ def _fly_loop(world: _World, children: _Children, prog: Program, opt: FlightOpti
                 children.kill(i)
                 killed_at[i] = time.monotonic()
                 dead.setdefault(i, {"vehicle": i, "killed_at_s": T})
+                say(f"fly: SIGKILL vehicle {i} at t = {tk:g} s")
         ids, counts = view["ids"], view["counts"]
         over = np.flatnonzero(armed & (counts > K))
         if over.size:
@@ -471,6 +472,7 @@ def _fly_loop(world: _World, children: _Children, prog: Program, opt: FlightOpti
                         d["detection_ms"] = None if ref is None else 1e3 * max(0.0, seen - ref)
                         d["how"] = "liveliness" if a in world.gone else "process exit"
                         d["exit_code"] = exited.get(a)
+                        say(f"fly: vehicle {a} is gone ({d['how']}), removed at t = {tk:g} s")
                 if np.all(world.arrived[armed]) or time.monotonic() >= deadline:
                     break
                 world.cv.wait(min(0.05, max(1e-4, deadline - time.monotonic())))

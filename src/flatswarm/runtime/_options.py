@@ -30,12 +30,16 @@ def default_cache_dir() -> str:
     return str(Path(base) / "flatswarm" / "jax")
 
 
-def _num(name: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
+def _num(
+    name: str, v: Any, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False
+) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise FlatswarmError(f"argument --{name}: must be a finite number, got {v!r}")
-    if (v <= lo if lo_open else v < lo) or v > hi:
-        left = "(" if lo_open else "["
-        raise FlatswarmError(f"argument --{name}: must be in {left}{lo:g}, {hi:g}], got {v!r}")
+    if (v <= lo if lo_open else v < lo) or (v >= hi if hi_open else v > hi):
+        left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+        raise FlatswarmError(
+            f"argument --{name}: must be in {left}{lo:g}, {hi:g}{right}, got {v!r}"
+        )
     return float(v)
 
 
@@ -83,9 +87,7 @@ class FlightOptions:
     def __post_init__(self) -> None:
         if self.rate is not None:
             object.__setattr__(self, "rate", _num("rate", self.rate, MIN_RATE_HZ, MAX_RATE_HZ))
-        _num("loss", self.loss, 0.0, 1.0)
-        if self.loss == 1.0:
-            raise FlatswarmError(f"argument --loss: must be in [0, 1), got {self.loss!r}")
+        _num("loss", self.loss, 0.0, 1.0, hi_open=True)
         object.__setattr__(self, "delay_ms", _num("delay", self.delay_ms, 0.0, MAX_DELAY_MS))
         _num("tick-timeout", self.tick_timeout, 0.0, 3600.0, True)
         if self.startup_timeout is not None:

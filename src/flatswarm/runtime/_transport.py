@@ -112,7 +112,9 @@ def open_session(mode: str, listen: list[str], connect: list[str]) -> Any:
         return zenoh.open(config(mode, listen, connect))
     except Exception as exc:  # zenoh raises its own ZError on a busy or bad endpoint
         where = ", ".join(listen or connect)
-        raise FlatswarmError(f"cannot open a Zenoh {mode} session on {where}: {exc}") from None
+        # Zenoh's message carries its source paths; its first clause is what a user needs
+        reason = str(exc).split(" at ")[0].splitlines()[0][:160] if str(exc) else type(exc).__name__
+        raise FlatswarmError(f"cannot open a Zenoh {mode} session on {where}: {reason}") from None
 
 
 def publisher(session: Any, key_expr: str) -> Any:
