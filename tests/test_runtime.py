@@ -281,10 +281,10 @@ def test_fly_n3_loss_and_kill() -> None:
     assert np.isnan(res.errors[-1, 2]) and np.all(np.isfinite(res.errors[:, :2]))
     # the world froze the dead vehicle and removed it
     assert np.array_equal(res.states[-1, 2], res.states[60, 2])
-    # the survivors' seeded drops, exactly (a dead vehicle's counters die with it): each other's
-    # (z, v) for 100 ticks, vehicle 2's until it was killed
-    expect = sum(lost(5, i, 1 - i, t, p) for t in range(100) for i in range(2))
-    expect += sum(lost(5, i, 2, t, p) for t in range(50) for i in range(2))
+    # the survivors' seeded drops, exactly (a dead vehicle's counters die with it): under exact
+    # downwash a vehicle reads its ancestors, the vehicles above it, so of the survivors only
+    # vehicle 1 receives anything: vehicle 0's (z, v), for 100 ticks
+    expect = sum(lost(5, 1, 0, t, p) for t in range(100))
     assert res.stats["messages"]["zv"]["dropped"] == expect
     assert res.stats["events"]["held"] >= expect - 2  # hold: each drop but tick 0's held
     assert res.stats["failed"] == [] and _vehicles_of(run) == []

@@ -106,12 +106,18 @@ class Program:
     plant: Network = field(init=False, repr=False)
     ctl: FlatnessController = field(init=False, repr=False)
     _jit: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
+    _one_hop: bool = field(init=False, default=True, repr=False)
 
     def __post_init__(self) -> None:
+        from .. import _graph
+
         check_scenario(self.sc)
         object.__setattr__(self, "plant", crossing.plant_network(self.sc))
         gain = None if self.gain is None else np.asarray(self.gain, np.float64)
         object.__setattr__(self, "ctl", crossing.controller(self.sc, gain=gain))
+        cpl, r = self.ctl.model.coupling, self.ctl.model.r
+        plan = [] if cpl is None else _graph._plan(r, cpl.read_map(r), cpl.structure)
+        object.__setattr__(self, "_one_hop", all(set(st) <= {1} for st in plan))
 
     # -- shapes ---------------------------------------------------------------------------
     @property
@@ -242,6 +248,18 @@ class Program:
     def _members(self, X: Any, alive: Any) -> tuple[Any, Any]:
         K = self.K
         ids, mask = self.ctl.members(X)
+        cpl = self.ctl.model.coupling
+        if cpl is not None and cpl.is_pairwise and not self._one_hop:
+            # members() gives a lower-triangular model everyone (a superset); a vehicle needs
+            # only its ancestors (Corollary 1): the transitive closure of G(X)'s in-edges.
+            n = X.shape[0]
+            struct = cpl.structure_of(X, None)
+            edges = cpl.edges(X, struct, self.ctl.model.params) & alive[struct.idx]
+            rows = jnp.arange(n)[:, None]
+            A = jnp.zeros((n, n), bool).at[rows, struct.idx].max(edges)
+            for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
+                A = A | ((A.astype(jnp.float32) @ A.astype(jnp.float32)) > 0)
+            mask = jnp.concatenate([jnp.ones((n, 1), bool), A[rows, struct.idx]], axis=1)
         mask = mask & alive[ids]
         order = jnp.argsort(~mask, axis=1, stable=True)
         ids = jnp.take_along_axis(ids, order, 1)
@@ -301,10 +319,12 @@ def member_capacity(sc: Scenario) -> int:
     plant = crossing.plant_network(sc)
     ref = crossing.reference(sc)
 
+    prog = Program(sc, n)  # K = N: nothing is cut while counting
+
     def count(t: Any) -> Any:
         Z, V = ref(t)
         X = plant.pure_flat_to_state(Z, V)[0]
-        return jnp.max(jnp.sum(ctl.members(X)[1], axis=1))
+        return jnp.max(prog._members(X, jnp.ones(n, bool))[1])
 
     ts = jnp.linspace(0.0, sc.duration, SIZING_SAMPLES)
     most = int(jnp.max(jax.jit(jax.vmap(count))(ts)))
