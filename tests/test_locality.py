@@ -140,7 +140,7 @@ def test_graph_sees_vanishing_first_derivative() -> None:
     assert sup[2, 1, 0]  # Ψ^1 does read vehicle 0 here
 
 
-@pytest.mark.parametrize("mode", ["exact", "approximate"])
+@pytest.mark.parametrize("mode", ["exact", pytest.param("approximate", marks=pytest.mark.slow)])
 def test_quadrotor_sets_with_torque_are_tight(mode: str) -> None:
     """With the drag torque too, each set equals the Jacobian support (reads: p and T)."""
     N = 5

@@ -72,7 +72,7 @@ def oracle(Z: np.ndarray, V: np.ndarray, torque: bool) -> tuple[np.ndarray, np.n
     return X, U
 
 
-@pytest.mark.parametrize("torque", [False, True])
+@pytest.mark.parametrize("torque", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_generic_map_equals_closed_form(torque: bool) -> None:
     N = 4
     net = fs.Network(planar_quadrotor(), n=N, coupling=downwash_coupling(torque=torque))

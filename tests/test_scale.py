@@ -77,7 +77,8 @@ def test_cell_list_rejects_bad_boxes() -> None:
 
 
 @pytest.mark.parametrize(
-    ("mode", "torque"), [("exact", False), ("exact", True), ("approximate", False)]
+    ("mode", "torque"),
+    [("exact", False), ("exact", True), pytest.param("approximate", False, marks=pytest.mark.slow)],
 )
 def test_neighbour_sums_equal_the_dense_oracle(mode: str, torque: bool) -> None:
     n = 60
@@ -278,8 +279,10 @@ def test_sharded_equals_unsharded() -> None:
 
 
 @pytest.mark.parametrize(
-    ("controller", "n", "columns"), [("approximate", 300, 10), ("exact", 4, 1), ("nominal", 4, 1)]
-)
+    ("controller", "n", "columns"),
+    [pytest.param("approximate", 300, 10, marks=pytest.mark.slow), ("exact", 4, 1),
+     ("nominal", 4, 1)],
+)  # fmt: skip
 def test_simulator_vmaps_the_per_agent_step(controller: str, n: int, columns: int) -> None:
     """The simulator running agent_input vmapped over padded views reproduces the whole-network
     controller: what N vehicle processes compute is what the paper's controller computes."""
@@ -332,6 +335,7 @@ def test_cell_list_in_one_dimension() -> None:
     np.testing.assert_array_equal(np.asarray(nb.counts), [1, 1, 1, 1])
 
 
+@pytest.mark.slow  # 30 s; the rerun and overflow paths are tested above in make test
 def test_lists_of_a_fast_run_and_a_failing_run() -> None:
     # fast: the skin is sized from v·τ, so the lists stay valid
     fast = simulate(Scenario(vehicles=4, duration=0.1, speed=15.0, plant_reach=(3.0, 3.0)))
