@@ -16,10 +16,13 @@ CASES = {
     "bench_scale.py": ["--quick"],
     "bench_neighbours.py": ["--quick"],
     "bench_runtime.py": ["--quick"],
+    "bench_compare.py": ["--quick"],
 }
-#: Smoke tests that spawn many processes or run several closed loops: in ``make test-all`` only
+#: Smoke tests that spawn many processes, run several closed loops or compile for long: in
+#: ``make test-all`` only
 #: (their libraries are tested directly in make test; keeps make test within its budget).
-SLOW = {"bench_scale.py", "bench_runtime.py"}
+SLOW = {"bench_scale.py", "bench_runtime.py", "bench_compare.py", "bench_network.py",
+        "bench_flatmap.py"}  # fmt: skip
 
 
 def test_every_benchmark_has_a_case() -> None:

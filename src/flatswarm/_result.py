@@ -40,6 +40,8 @@ class SimulationResult:
         channel_range: (min, max) of each channel over agents and time.
         neighbours: capacities and use of the neighbour lists ("plant", "model").
         n: number of agents.
+        diagnostics: the controller's own per-step scalars (K,) by name, e.g. an NMPC's
+            ``solve_ms``, ``iterations`` and ``success``.
     """
 
     t: np.ndarray
@@ -62,6 +64,7 @@ class SimulationResult:
     channel_range: dict[str, tuple[float, float]] = field(default_factory=dict)
     neighbours: dict[str, Any] = field(default_factory=dict)
     n: int = 0
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def has_series(self) -> bool:

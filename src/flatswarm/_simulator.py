@@ -323,6 +323,7 @@ def finish(
         },
         neighbours=_neighbour_meta(plant, controller, series),
         n=N,
+        diagnostics={k[5:]: series[k] for k in series if k.startswith("diag:")},
     )
 
 
@@ -445,6 +446,10 @@ def _compose(
             "comm_over": acc["comm_over"] | info.get("comm_over", jnp.asarray(False)),
         }
         out: dict[str, Array] = {"messages": jnp.sum(comm)}
+        # A controller's own per-step scalars (e.g. an NMPC's solve time), always kept: (K,).
+        diag: dict[str, Array] = info.get("diag", {})  # type: ignore[assignment]
+        for name, v in diag.items():
+            out[f"diag:{name}"] = jnp.asarray(v)
         for name, ch in channels.items():
             v = ch(Xn, U)
             new_acc[f"min:{name}"] = jnp.minimum(acc[f"min:{name}"], jnp.min(v))

@@ -230,7 +230,35 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments import reproduce
 
     res = reproduce(out, quick=args.quick, progress=not args.no_progress)
-    return 0 if all(res["acceptance"].values()) else 1
+    ok = all(res["acceptance"].values())
+    if args.all:
+        ok = _studies(out, quick=args.quick, log=None if args.no_progress else _say) and ok
+    return 0 if ok else 1
+
+
+def _studies(out: Path, *, quick: bool, log: Any) -> bool:
+    """``reproduce --all``: the NMPC comparison and both studies, each in its own folder.
+    True if the comparison met its acceptance bounds."""
+    from .experiments._compare import compare, format_compare, plot_compare
+    from .experiments._gains import format_gains, plot_gains, run_gains
+    from .experiments._robustness import format_robustness, plot_robustness, run_robustness
+
+    wanted = (("compare", COMPARE_OUTPUTS), *STUDY_OUTPUTS.items())
+    folders = {name: _output_folder(str(out / name), names) for name, names in wanted}
+    cmp = compare(log=log)
+    (folders["compare"] / "compare.json").write_text(json.dumps(cmp, indent=1))
+    plot_compare(cmp, folders["compare"] / "compare.png")
+    gains = run_gains(quick=quick, progress=log)
+    (folders["gains"] / "results.json").write_text(json.dumps(gains, indent=1))
+    plot_gains(gains, folders["gains"] / "gains.png")
+    rob = run_robustness(quick=quick, progress=log)
+    (folders["robustness"] / "results.json").write_text(json.dumps(rob, indent=1))
+    plot_robustness(rob, folders["robustness"])
+    texts = (format_compare(cmp), format_gains(gains), format_robustness(rob))
+    for text in texts:
+        for line in text.splitlines():
+            _out(line)
+    return all(cmp["acceptance"].values())
 
 
 _SIM_FIELDS = {
@@ -429,6 +457,106 @@ def _isatty(stream: TextIO) -> bool:
         return False
 
 
+#: The files ``compare --out`` writes.
+COMPARE_OUTPUTS = ("compare.json", "compare.png")
+#: The files ``study NAME --out`` writes, by study.
+STUDY_OUTPUTS = {
+    "gains": ("results.json", "gains.png"),
+    "robustness": ("results.json", "robustness_noise.png", "robustness_mismatch.png",
+                   "robustness_loss.png"),
+}  # fmt: skip
+#: Most vehicles ``compare`` runs: the NMPC is centralized, its NLP grows like N² per stage.
+COMPARE_MAX_VEHICLES = 64
+
+
+def _positive_int(name: str, v: Any, most: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= most:
+        raise FlatswarmError(f"argument {name}: must be an integer in [1, {most}], got {v!r}")
+    return v
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .baselines import NMPCOptions
+    from .experiments._compare import CompareSettings, compare, format_compare, plot_compare
+    from .experiments._scenario import Scenario
+
+    n = _positive_int("--vehicles", args.vehicles, COMPARE_MAX_VEHICLES)
+    if isinstance(args.horizon, int) and args.horizon < 1:
+        raise FlatswarmError(
+            f"argument --horizon: must be an integer >= 1 steps, got {args.horizon}"
+        )
+    NMPCOptions(horizon=args.horizon, solver=args.solver)  # checked before anything runs
+    st = CompareSettings(vehicles=n, columns=args.columns, horizon=args.horizon,
+                         solver=args.solver, duration=args.duration)  # fmt: skip
+    Scenario(vehicles=n, columns=args.columns, duration=args.duration)
+    out = _output_folder(args.out, COMPARE_OUTPUTS) if args.out is not None else None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = compare(st, log=None if args.quiet else _say)
+    except FlatswarmError as exc:
+        if args.json:
+            _out(json.dumps({"error": str(exc)}))
+        _say(f"flatswarm: run failed: {exc}")
+        return 3
+    if out is not None:
+        (out / "compare.json").write_text(json.dumps(res, indent=1))
+        plot_compare(res, out / "compare.png")
+    if args.json:
+        _out(json.dumps(res))
+    else:
+        for line in format_compare(res).splitlines():
+            _out(line)
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    name = args.study
+    out = _output_folder(args.out, STUDY_OUTPUTS[name]) if args.out is not None else None
+    log = None if args.quiet else _say
+    if name == "gains":
+        from .experiments._gains import format_gains, plot_gains, run_gains
+
+        qs = None
+        if args.q is not None:
+            for q in args.q:
+                if not q > 0:
+                    raise FlatswarmError(f"argument --q: LQR weights must be > 0, got {q:g}")
+            qs = list(args.q)
+        if args.loss is not None or args.sigma is not None:
+            raise FlatswarmError("arguments --loss and --sigma belong to the robustness study")
+        res = run_gains(q_values=qs, quick=args.quick, progress=log)
+        text, plot = format_gains(res), lambda d: [plot_gains(res, d / "gains.png")]
+    else:
+        from .experiments._robustness import format_robustness, plot_robustness, run_robustness
+
+        if args.q is not None:
+            raise FlatswarmError("argument --q belongs to the gains study")
+        kw: dict[str, Any] = {}
+        if args.loss is not None:
+            for p in args.loss:
+                if not 0.0 <= p < 1.0:
+                    raise FlatswarmError(f"argument --loss: must lie in [0, 1), got {p:g}")
+            kw["losses"] = list(args.loss)
+        if args.sigma is not None:
+            for v in args.sigma:
+                if not v >= 0:
+                    raise FlatswarmError(f"argument --sigma: must be >= 0, got {v:g}")
+            kw["sigmas"] = list(args.sigma)
+        seeds = _positive_int("--seeds", args.seeds, 4096)
+        res = run_robustness(quick=args.quick, seeds=seeds, progress=log, **kw)
+        text, plot = format_robustness(res), lambda d: plot_robustness(res, d)
+    if out is not None:
+        (out / "results.json").write_text(json.dumps(res, indent=1))
+        plot(out)
+    if args.json:
+        _out(json.dumps(res))
+    else:
+        for line in text.splitlines():
+            _out(line)
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     import jax
     import jax.numpy as jnp
@@ -457,6 +585,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results", help="output folder (default: results/)")
     rep.add_argument("--quick", action="store_true", help="fewer sweep points (for tests)")
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
+    rep.add_argument(
+        "--all", action="store_true",
+        help="also the NMPC comparison and the gains and robustness studies (minutes)",
+    )  # fmt: skip
     rep.set_defaults(run=_cmd_reproduce)
 
     sim = sub.add_parser("simulate", help="one closed-loop run of the crossing scenario")
@@ -550,6 +682,32 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--out", help="folder for flight.json and trajectories.npz")
     fl.add_argument("--json", action="store_true", help="print one JSON object on the last line")
     fl.set_defaults(run=_cmd_fly)
+
+    cmp = sub.add_parser(
+        "compare", help="flatness Nominal/Approximate/Exact against CasADi NMPC, side by side"
+    )
+    cmp.add_argument("--vehicles", type=int, default=4, help="number of vehicles N (default 4)")
+    cmp.add_argument("--columns", type=int, default=1, help="columns C (default 1)")
+    cmp.add_argument("--horizon", type=int, default=30, help="NMPC horizon H [steps] (default 30)")
+    cmp.add_argument("--solver", choices=("ipopt", "sqp-rti"), default="ipopt",
+                     help="NMPC solver (default ipopt)")  # fmt: skip
+    cmp.add_argument("--duration", type=_finite, default=5.0, help="duration T [s] (default 5)")
+    cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    cmp.add_argument("--out", help="folder for compare.json and compare.png")
+    cmp.add_argument("--json", action="store_true", help="print one JSON object on the last line")
+    cmp.set_defaults(run=_cmd_compare)
+
+    stu = sub.add_parser("study", help="the gain trade-off or the robustness Monte Carlo")
+    stu.add_argument("study", choices=("gains", "robustness"), help="which study")
+    stu.add_argument("--quick", action="store_true", help="fewer grid points")
+    stu.add_argument("--q", nargs="+", type=_finite, help="gains: LQR weights q (Q = q·I, R = I)")
+    stu.add_argument("--loss", nargs="+", type=_finite, help="robustness: loss rates in [0, 1)")
+    stu.add_argument("--sigma", nargs="+", type=_finite, help="robustness: noise σ (SI units)")
+    stu.add_argument("--seeds", type=int, default=64, help="robustness: seeds per point (64)")
+    stu.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    stu.add_argument("--out", help="folder for results.json and the figures")
+    stu.add_argument("--json", action="store_true", help="print one JSON object on the last line")
+    stu.set_defaults(run=_cmd_study)
 
     demo = sub.add_parser("demo", help="evaluate the joint flat map on a quadrotor formation")
     demo.add_argument("--vehicles", type=_demo_vehicles, default=4,

@@ -7,6 +7,7 @@ from ._controller import (
     FlatnessController,
     ReferenceValue,
 )
+from ._faults import LOSSY_MAX_AGENTS, LossyLinks, LossyState, NoisySensor, NoisyState
 from ._gain import LQRWeights, as_gain, brunovsky, flat_lqr_gain
 from ._measurement import (
     AbstractMeasurement,
@@ -17,6 +18,7 @@ from ._measurement import (
 )
 
 __all__ = [
+    "LOSSY_MAX_AGENTS",
     "AbstractController",
     "AbstractMeasurement",
     "AccelerometerObserver",
@@ -24,7 +26,11 @@ __all__ = [
     "ControllerState",
     "FlatnessController",
     "LQRWeights",
+    "LossyLinks",
+    "LossyState",
     "ModelBased",
+    "NoisySensor",
+    "NoisyState",
     "Observation",
     "ObserverState",
     "ReferenceValue",

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FlatswarmError
+from .._errors import FlatswarmError, ShapeError
 
 #: Range of LQR weights within which ``control.lqr`` solves the Riccati equation reliably.
 WEIGHT_RANGE = (1e-8, 1e8)
@@ -59,10 +61,26 @@ def flat_lqr_gain(r: int, m: int, weights: LQRWeights | None = None) -> np.ndarr
     return K
 
 
-def as_gain(gain: object, r: int, m: int) -> np.ndarray:
-    """A gain from None (the paper's weights), :class:`LQRWeights`, or a matrix (m, r m)."""
+def as_gain(gain: object, r: int, m: int) -> np.ndarray | jax.Array:
+    """A gain from None (the paper's weights), :class:`LQRWeights`, or a matrix (m, r m).
+
+    A concrete matrix is checked in full: shape, finite entries, and that A − B K is Hurwitz.
+    A traced one (a jax array inside ``vmap``/``jit``, e.g. a sweep over LQR weights that
+    compiles once) has no values to check here, so only its shape is checked: its stability was
+    checked where its values exist, on the host that computed it (:func:`flat_lqr_gain`), and it
+    is returned as is so that the controller stays traceable.
+    """
     if gain is None or isinstance(gain, LQRWeights):
         return flat_lqr_gain(r, m, gain)
+    if isinstance(gain, jax.core.Tracer):
+        if tuple(gain.shape) != (m, r * m):
+            raise ShapeError(
+                f"traced gain must have shape (m, r·m) = ({m}, {r * m}) per vmapped point, got "
+                f"{tuple(gain.shape)} (a stack of gains is vmapped over its leading axis)"
+            )
+        if not jnp.issubdtype(gain.dtype, jnp.floating):
+            raise FlatswarmError(f"traced gain must be a float array, got dtype {gain.dtype}")
+        return jnp.asarray(gain, dtype=jnp.float64)
     K = np.asarray(gain, dtype=np.float64)
     if K.shape != (m, r * m):
         raise FlatswarmError(f"gain must have shape (m, r·m) = ({m}, {r * m}), got {K.shape}")

@@ -1,6 +1,10 @@
-"""The paper's experiments: planar quadrotors crossing under downwash (§6, appendix)."""
+"""The paper's experiments (planar quadrotors crossing under downwash, §6 and the appendix) and
+what goes beyond them: the NMPC comparison and the gain and robustness studies."""
 
+from ._compare import CompareSettings, compare, format_compare, plot_compare
+from ._gains import format_gains, plot_gains, run_gains
 from ._reproduce import PAPER_TABLE, acceptance, reproduce
+from ._robustness import format_robustness, plot_robustness, run_robustness
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
 from ._simulation import (
     CrossingResult,
@@ -18,16 +22,26 @@ __all__ = [
     "CONTROLLERS",
     "MEASUREMENTS",
     "PAPER_TABLE",
+    "CompareSettings",
     "CrossingResult",
     "Scenario",
     "acceptance",
     "channels",
+    "compare",
     "controller",
+    "format_compare",
+    "format_gains",
+    "format_robustness",
     "initial_state",
     "model_coupling",
     "plant_network",
+    "plot_compare",
+    "plot_gains",
+    "plot_robustness",
     "reference",
     "reproduce",
+    "run_gains",
+    "run_robustness",
     "simulate",
     "simulate_cutoffs",
 ]

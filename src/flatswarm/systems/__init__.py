@@ -1,7 +1,15 @@
-"""Library subsystems: integrator chains, the unicycle, the planar quadrotor, and random systems."""
+"""Library subsystems: integrator chains, the unicycle, the planar quadrotor with downwash,
+and random systems."""
 
 from ._chain import integrator_chain
-from ._downwash import downwash_coupling, downwash_force, downwash_tail_bound, downwash_torque
+from ._downwash import (
+    downwash_coupling,
+    downwash_force,
+    downwash_tail_bound,
+    downwash_torque,
+    force_formula,
+    torque_formula,
+)
 from ._quadrotor import (
     VEHICLE_FIELDS,
     QuadrotorParams,
@@ -19,12 +27,14 @@ __all__ = [
     "downwash_force",
     "downwash_tail_bound",
     "downwash_torque",
+    "force_formula",
     "integrator_chain",
     "load_quadrotor_params",
     "planar_quadrotor",
     "random_coupling",
     "random_network",
     "random_subsystem",
+    "torque_formula",
     "unicycle",
     "vehicle_params",
 ]

@@ -7,7 +7,7 @@ NOTES.md item 3 (torque bounds −L/2..L/2; wind centred under the upper vehicle
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +20,45 @@ from .._types import Array
 from ._quadrotor import QuadrotorParams, load_quadrotor_params
 
 Mode = Literal["exact", "approximate"]
+
+
+class Ops(NamedTuple):
+    """The elementary functions the closed forms need, so one formula serves jax and CasADi."""
+
+    sqrt: Any
+    erf: Any
+    exp: Any
+
+
+JNP = Ops(jnp.sqrt, erf, jnp.exp)
+
+
+def force_formula(
+    dx: Any, dy: Any, thrust: Any, Lt: Any, Lb: Any, C2: float, C3: Any, ops: Ops = JNP
+) -> Any:
+    """F_D from scalars (or arrays): the one place the appendix's closed form lives.
+
+    :func:`downwash_force` calls it with ``jax.numpy``; the CasADi NMPC baseline with CasADi's
+    symbols, so both see the same physics.
+    """
+    a = ops.sqrt(2.0 * C2) / dy
+    scale = C3 * math.sqrt(math.pi) * Lt**2 * thrust / (2.0 * math.sqrt(2.0 * C2) * dy)
+    return -scale * (ops.erf(a * (dx + Lb / 2)) - ops.erf(a * (dx - Lb / 2)))
+
+
+def torque_formula(
+    dx: Any, dy: Any, thrust: Any, Lt: Any, Lb: Any, C2: float, C3: Any, ops: Ops = JNP
+) -> Any:
+    """τ_D from scalars (or arrays), as :func:`force_formula`."""
+    half = Lb / 2
+    a = ops.sqrt(2.0 * C2) / dy
+    k = 2.0 * C2 / dy**2
+    first = dy**2 / (4.0 * C2) * (ops.exp(-k * (dx - half) ** 2) - ops.exp(-k * (dx + half) ** 2))
+    second = (
+        dx * math.sqrt(math.pi) * dy / (2.0 * math.sqrt(2.0 * C2))
+        * (ops.erf(a * (dx - half)) - ops.erf(a * (dx + half)))
+    )  # fmt: skip
+    return C3 * thrust * Lt**2 / dy**2 * (first + second)
 
 
 def downwash_force(
@@ -38,13 +77,9 @@ def downwash_force(
         L_top: size of the upper vehicle, which scales its wind (V ∝ L/δy); default ``p.L``.
         L_bottom: size of the lower vehicle, the span the drag is integrated over; default ``p.L``.
     """
-    dx, dy = delta[..., 0], delta[..., 1]
     Lt = p.L if L_top is None else L_top
     Lb = p.L if L_bottom is None else L_bottom
-    c2 = p.C2
-    a = jnp.sqrt(2.0 * c2) / dy
-    scale = p.C3 * jnp.sqrt(jnp.pi) * Lt**2 * thrust / (2.0 * jnp.sqrt(2.0 * c2) * dy)
-    return -scale * (erf(a * (dx + Lb / 2)) - erf(a * (dx - Lb / 2)))
+    return force_formula(delta[..., 0], delta[..., 1], thrust, Lt, Lb, p.C2, p.C3)
 
 
 def downwash_torque(
@@ -55,21 +90,9 @@ def downwash_torque(
     L_bottom: Array | float | None = None,
 ) -> Array:
     """Drag torque τ_D(δ, T) [N m] on the lower vehicle; odd in δx, < 0 for δx > 0."""
-    dx, dy = delta[..., 0], delta[..., 1]
     Lt = p.L if L_top is None else L_top
     Lb = p.L if L_bottom is None else L_bottom
-    c2, half = p.C2, Lb / 2
-    k = 2.0 * c2 / dy**2
-    sk = jnp.sqrt(k)
-    first = dy**2 / (4.0 * c2) * (jnp.exp(-k * (dx - half) ** 2) - jnp.exp(-k * (dx + half) ** 2))
-    second = (
-        dx
-        * jnp.sqrt(jnp.pi)
-        * dy
-        / (2.0 * jnp.sqrt(2.0 * c2))
-        * (erf(sk * (dx - half)) - erf(sk * (dx + half)))
-    )
-    return p.C3 * thrust * Lt**2 / dy**2 * (first + second)
+    return torque_formula(delta[..., 0], delta[..., 1], thrust, Lt, Lb, p.C2, p.C3)
 
 
 #: Relative size below which an interaction is treated as absent for the index-order check of the

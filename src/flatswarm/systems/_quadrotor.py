@@ -23,7 +23,15 @@ from .._types import Array
 
 @dataclass(frozen=True)
 class QuadrotorParams:
-    """Vehicle and downwash parameters (SI units). Defaults: the paper's table, ρ = 1."""
+    """Vehicle and downwash parameters (SI units). Defaults: the paper's table, ρ = 1.
+
+    Each field is a number, checked (finite, positive; ρ ≥ 0), or a concrete jax scalar, checked
+    the same way. A traced value, e.g. in a vmapped study (a plant whose C_D or ρ is drawn per
+    seed), is taken unchecked: its values exist only inside the trace. :func:`downwash_coupling`
+    reads ``CD`` and ``rho`` only through ``C3``, so those two may be traced there; it, and
+    :func:`vehicle_params`, take ``C2``, ``mass``, ``inertia`` and ``L`` as Python floats (vary a
+    vehicle's mass through the network's per-vehicle parameters instead).
+    """
 
     mass: float = 1.0
     inertia: float = 0.1
@@ -37,6 +45,10 @@ class QuadrotorParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if isinstance(v, jax.core.Tracer):  # a traced value (a vmapped study): unchecked
+                continue
+            if isinstance(v, jax.Array) and v.shape == ():
+                v = float(v)  # a concrete jax scalar is checked like a float
             if not isinstance(v, (int, float)) or isinstance(v, bool):
                 raise FlatswarmError(f"parameter {f.name} must be a number, got {v!r}")
             v = float(v)

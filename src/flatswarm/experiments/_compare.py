@@ -1,0 +1,277 @@
+"""``flatswarm compare``: Algorithm 1 against a centralized NMPC, side by side on one machine.
+
+Five controllers on one crossing scenario and one plant, in one process: flatness Nominal,
+Approximate and Exact, and the CasADi NMPC with the exact and with the nominal model. Each runs
+closed loop through ``flatswarm.simulate``, so e_pos is computed identically.
+
+Compute time is measured as each controller runs:
+
+* ``ms_per_step``: flatness: the controller step alone inside a compiled ``lax.scan`` over the
+  run's own observations, amortized over its steps (median and p95 over ``repeats`` scans);
+  NMPC: the solve time of each step of the closed loop (median and p95 over the steps).
+* ``ms_per_call``: flatness: one vehicle's jitted calls from Python, the way its process calls
+  them in ``flatswarm fly`` (its flat state and virtual input, then u^i = Ψ^i), median over
+  vehicles and repeats; NMPC: the solve time again (a solve is one call).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import FlatswarmError
+from .._simulator import simulate as run_simulation
+from ..control import FlatnessController, Observation
+from . import _simulation as crossing
+from ._scenario import Scenario
+
+#: Closed-loop scans timed per flatness controller (median and p95 over them).
+REPEATS = 21
+#: Per-vehicle calls timed per vehicle for ``ms_per_call``.
+CALLS = 50
+#: The issue's acceptance bounds.
+NMPC_EXACT_MAX = 1e-4
+SPEEDUP_MIN = 1000.0
+ERROR_RATIO_MAX = 10.0
+
+FLATNESS = ("nominal", "approximate", "exact")
+NMPC_MODELS = ("exact", "nominal")
+
+
+@dataclass(frozen=True)
+class CompareSettings:
+    """What ``compare`` runs.
+
+    Attributes:
+        vehicles, columns: the crossing's N and C (``Scenario``).
+        horizon: NMPC horizon H [steps] ≥ 1 (default 30: 0.3 s).
+        solver: NMPC solver, "ipopt" or "sqp-rti".
+        duration: scenario duration [s] (default the paper's 5 s).
+        repeats: timed scans per flatness controller.
+    """
+
+    vehicles: int = 4
+    columns: int = 1
+    horizon: int = 30
+    solver: str = "ipopt"
+    duration: float = 5.0
+    repeats: int = REPEATS
+
+    def scenario(self, controller: str = "exact") -> Scenario:
+        return Scenario(
+            vehicles=self.vehicles, columns=self.columns, duration=self.duration,
+            controller=controller,  # type: ignore[arg-type]
+        )  # fmt: skip
+
+
+def _step_cost(ctl: FlatnessController, sc: Scenario, states: np.ndarray, repeats: int) -> Any:
+    """ms per step of ``ctl.step`` inside one compiled scan over the run's own states."""
+    if ctl.truth_orders:
+        raise FlatswarmError("compare times the model measurement (no sensor derivatives)")
+    ref, dt = crossing.reference(sc), sc.dt
+    Xs = jnp.asarray(states)
+    K = Xs.shape[0]
+
+    def loop(Xs: Any) -> Any:
+        c0 = ctl.init(Observation(Xs[0]), dt)
+
+        def body(c: Any, k: Any) -> Any:
+            U, c, _ = ctl.step(c, k * dt, Observation(Xs[k]), ref(k * dt))
+            return c, U
+
+        return jax.lax.scan(body, c0, jnp.arange(K))[1]
+
+    run = jax.jit(loop).lower(Xs).compile()
+    jax.block_until_ready(run(Xs))
+    per = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(Xs))
+        per.append(1e3 * (time.perf_counter() - t0) / K)
+    return np.asarray(per)
+
+
+def _call_cost(sc: Scenario, X: np.ndarray, t: float, calls: int) -> np.ndarray:
+    """ms of one vehicle's jitted calls from Python (``fly``'s :class:`Program`), at state X."""
+    from ..runtime._program import Program, member_capacity
+
+    prog = Program(sc, member_capacity(sc))
+    n, K = sc.vehicles, prog.K
+    view = prog.world_view(X, np.ones(n, bool))
+    ids, counts = view["ids"], view["counts"]
+    masks = np.arange(K)[None, :] < counts[:, None]
+    tt = np.float64(t)
+    zv = [prog.measure_model(np.int32(i), ids[i], masks[i], X[ids[i]], tt) for i in range(n)]
+    Z = np.stack([np.asarray(z) for z, _ in zv])
+    V = np.stack([np.asarray(v) for _, v in zv])
+    per = []
+    for _ in range(calls):
+        for i in range(n):
+            t0 = time.perf_counter()
+            z, v = prog.measure_model(np.int32(i), ids[i], masks[i], X[ids[i]], tt)
+            u = prog.control(np.int32(i), ids[i], masks[i], Z[ids[i]], V[ids[i]])
+            jax.block_until_ready((z, v, u))
+            per.append(1e3 * (time.perf_counter() - t0))
+    return np.asarray(per)
+
+
+def _row(controller: str, model: str, res: Any, per_step: np.ndarray, per_call: np.ndarray,
+         failures: int, extra: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+    return {
+        "controller": controller,
+        "model": model,
+        "e_pos": float(res.e_pos),
+        "e_max": float(res.e_max),
+        "ms_per_step_median": float(np.median(per_step)),
+        "ms_per_step_p95": float(np.percentile(per_step, 95)),
+        "ms_per_call_median": float(np.median(per_call)),
+        "solver_failures": int(failures),
+        **extra,
+    }
+
+
+def compare(
+    settings: CompareSettings | None = None, *, log: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Run the five controllers (see module); ``{"rows": [...], "settings": {...}}``.
+
+    Each row: controller ("flatness" | "nmpc"), model ("exact" | "approximate" | "nominal"),
+    e_pos and e_max [m], ms_per_step_median / _p95, ms_per_call_median, solver_failures, the
+    speed ratio against flatness Exact (``speed_ratio``: this row's ms per step over Exact's),
+    and for NMPC the solve-time maximum and iteration counts.
+    """
+    from ..baselines import NMPC, NMPCOptions
+
+    st = settings or CompareSettings()
+    say = log or (lambda s: None)
+    options = NMPCOptions(horizon=st.horizon, solver=st.solver)  # type: ignore[arg-type]
+    rows: list[dict[str, Any]] = []
+    wall0 = time.perf_counter()
+    for name in FLATNESS:
+        sc = st.scenario(name)
+        t0 = time.perf_counter()
+        run = crossing.simulate(sc, record=True, channels_on=False)
+        ctl = crossing.controller(sc)
+        states = np.concatenate(
+            [np.asarray(crossing.initial_state(sc))[None], run.states[:-1]], axis=0
+        )
+        per_step = _step_cost(ctl, sc, states, st.repeats)
+        mid = len(states) // 2
+        per_call = _call_cost(sc, states[mid], mid * sc.dt, CALLS)
+        rows.append(_row("flatness", name, run.result, per_step, per_call, 0, {}))
+        us = np.median(per_step) * 1e3
+        say(f"flatness {name:11s} e_pos {run.e_pos:.3g} m, {us:.1f} µs/step, "
+            f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
+    for model in NMPC_MODELS:
+        sc = st.scenario("exact")
+        plant = crossing.plant_network(sc)
+        ref = crossing.reference(sc)
+        t0 = time.perf_counter()
+        nmpc = NMPC(sc.vehicles, ref, sc.dt, model=model, options=options)  # type: ignore[arg-type]
+        build_s = time.perf_counter() - t0
+        res = run_simulation(
+            plant, nmpc, crossing.initial_state(sc, plant), ref, t1=sc.steps * sc.dt, dt=sc.dt,
+            progress=None if log is None else _progress(say, f"nmpc {model}"),
+        )  # fmt: skip
+        d = res.diagnostics
+        ms = np.asarray(d["solve_ms"])
+        fails = int(np.sum(np.asarray(d["success"]) == 0))
+        extra = {
+            "ms_per_step_max": float(ms.max()),
+            "iterations_median": float(np.median(d["iterations"])),
+            "iterations_max": int(np.max(d["iterations"])),
+            "build_s": build_s,
+            "solver": st.solver,
+            "horizon": st.horizon,
+        }
+        rows.append(_row("nmpc", model, res, ms, ms, fails, extra))
+        say(f"nmpc {model:7s} e_pos {res.e_pos:.3g} m, {np.median(ms):.1f} ms/step, "
+            f"{fails} failed solves, {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    exact = next(r for r in rows if r["controller"] == "flatness" and r["model"] == "exact")
+    for r in rows:
+        r["speed_ratio"] = r["ms_per_step_median"] / exact["ms_per_step_median"]
+    nm = next(r for r in rows if r["controller"] == "nmpc" and r["model"] == "exact")
+    checks = {
+        "nmpc_exact_e_pos_below_1e-4": nm["e_pos"] <= NMPC_EXACT_MAX,
+        "flatness_exact_1000x_faster": nm["ms_per_step_median"]
+        >= SPEEDUP_MIN * exact["ms_per_step_median"],
+        "flatness_exact_error_within_10x": exact["e_pos"] <= ERROR_RATIO_MAX * nm["e_pos"],
+    }
+    settings_out = {
+        "vehicles": st.vehicles, "columns": st.columns, "horizon": st.horizon,
+        "solver": st.solver, "duration": st.duration, "dt": st.scenario().dt,
+        "repeats": st.repeats, "calls": CALLS, "wall_s": time.perf_counter() - wall0,
+        "nmpc_weights": {k: getattr(options, k) for k in
+                         ("w_pos", "w_vel", "w_Tddot", "w_tau", "terminal")},
+    }  # fmt: skip
+    return {"rows": rows, "settings": settings_out, "acceptance": checks}
+
+
+def _progress(say: Callable[[str], None], what: str) -> Callable[[int, int], None]:
+    t0 = time.perf_counter()
+
+    def report(done: int, total: int) -> None:
+        if done == total or done * 4 // total != (done - 1) * 4 // total:
+            say(f"  {what}: step {done}/{total}, {time.perf_counter() - t0:.0f} s")
+
+    return report
+
+
+def format_compare(result: dict[str, Any]) -> str:
+    """The comparison as a text table."""
+    s = result["settings"]
+    lines = [
+        f"N = {s['vehicles']}, C = {s['columns']}, NMPC H = {s['horizon']} ({s['solver']}), "
+        f"{s['duration']:g} s at τ = {s['dt']:g} s",
+        f"{'controller':10s} {'model':12s} {'e_pos [m]':>11s} {'e_max [m]':>11s} "
+        f"{'ms/step med':>12s} {'p95':>10s} {'ms/call med':>12s} {'× exact':>9s} {'fails':>6s}",
+    ]
+    for r in result["rows"]:
+        lines.append(
+            f"{r['controller']:10s} {r['model']:12s} {r['e_pos']:11.3e} {r['e_max']:11.3e} "
+            f"{r['ms_per_step_median']:12.4g} {r['ms_per_step_p95']:10.4g} "
+            f"{r['ms_per_call_median']:12.4g} {r['speed_ratio']:9.3g} {r['solver_failures']:6d}"
+        )
+    acc = result.get("acceptance", {})
+    if acc:
+        lines.append("acceptance: " + ", ".join(f"{k} {'ok' if v else 'FAIL'}"
+                                                for k, v in acc.items()))  # fmt: skip
+    return "\n".join(lines)
+
+
+def plot_compare(result: dict[str, Any], path: str | Path) -> Path:
+    """e_pos against compute time per step (log-log): filled ms/step, hollow ms/call."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    colours = {"nominal": "tab:red", "approximate": "tab:orange", "exact": "tab:green"}
+    for r in result["rows"]:
+        mark = "o" if r["controller"] == "flatness" else "s"
+        c = colours[r["model"]]
+        label = f"{r['controller']} {r['model']}"
+        ax.loglog(r["ms_per_step_median"], r["e_pos"], mark, color=c, ms=8, label=label)
+        if r["controller"] == "flatness":
+            ax.loglog(r["ms_per_call_median"], r["e_pos"], mark, mfc="none", color=c, ms=8)
+            ax.plot([r["ms_per_step_median"], r["ms_per_call_median"]], [r["e_pos"]] * 2, ":",
+                    color=c, lw=0.8)  # fmt: skip
+    s = result["settings"]
+    ax.set_xlabel("compute time per step [ms] (filled: in the compiled loop; hollow: one call)")
+    ax.set_ylabel("e_pos [m]")
+    ax.set_title(f"N = {s['vehicles']}: flatness (circles) vs NMPC H = {s['horizon']} (squares)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

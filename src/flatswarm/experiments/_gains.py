@@ -1,0 +1,342 @@
+"""The gain trade-off (issue 9, §3): how much of Exact's lead over Nominal is the gains?
+
+The flat LQR weight q (Q = q·I, R = r·I) is swept for Nominal, Approximate and Exact on the same
+scenario. The gains are computed on the host by :func:`~flatswarm.control.flat_lqr_gain` (where
+their stability is checked), stacked, and the closed loop is vmapped over the stack: one compiled
+call per controller, however many q. Each run is then checked by :func:`flatswarm._simulator.finish`
+exactly as :func:`simulate` checks it, so a run that left the region or diverged is reported as
+failed, with the message, never dropped.
+
+Control effort is ∫‖u‖² dt over the run, summed over vehicles: Σ_i Σ_k ‖u^i_k‖² τ, with u the
+plant's input (T̈ [N/s²], τ [N m]) held over each step. The two components have different units;
+the sum is the raw quantity the issue asks for (T̈ dominates it by orders of magnitude), and the
+peaks of |T̈| and |τ| are reported apart.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import FlatswarmError, NonFiniteError, SingularityError
+from .._network import Network
+from .._simulator import Record, Reference, finish, rollout
+from .._types import Array
+from ..control import FlatnessController, LQRWeights, flat_lqr_gain
+from ._scenario import Scenario
+from ._simulation import controller, initial_state, plant_network, reference, size_capacities
+
+#: The paper's weight (Q = 100·I); always swept, since the findings and the figure refer to it.
+PAPER_Q = 100.0
+#: Controllers swept, in the order they are reported.
+GAIN_CONTROLLERS: tuple[str, ...] = ("nominal", "approximate", "exact")
+
+
+def default_q_values(quick: bool = False) -> list[float]:
+    """10^0..10^5: every half decade (11 points), or every decade with ``quick`` (6 points)."""
+    per = 1 if quick else 2
+    return [10.0 ** (e / per) for e in range(5 * per + 1)]
+
+
+def _q_grid(q_values: Sequence[float] | None, quick: bool) -> list[float]:
+    qs = default_q_values(quick) if q_values is None else list(q_values)
+    for q in qs:
+        if isinstance(q, bool) or not isinstance(q, (int, float, np.floating, np.integer)):
+            raise FlatswarmError(f"q must be a number, got {q!r}")
+        if not math.isfinite(q) or q <= 0:
+            raise FlatswarmError(f"q must be a positive finite number, got {q!r}")
+    return sorted({float(q) for q in qs} | {PAPER_Q})
+
+
+def _point(U: np.ndarray, dt: float) -> dict[str, Any]:
+    """Peaks and effort of one run's inputs U (K, N, m)."""
+    per_vehicle = np.sum(U**2, axis=(0, 2)) * dt
+    return {
+        "peak_Tddot": float(np.max(np.abs(U[..., 0]))),
+        "peak_tau": float(np.max(np.abs(U[..., 1]))),
+        "effort": float(np.sum(per_vehicle)),
+        "effort_per_vehicle": [float(v) for v in per_vehicle],
+    }
+
+
+def _evaluate(
+    plant: Network, ctrl: FlatnessController, ref: Reference, series: dict[str, np.ndarray],
+    dt: float, kind: str, q: float,
+) -> dict[str, Any]:  # fmt: skip
+    """One row: the run checked as :func:`simulate` checks it; a failed check is reported in
+    ``failed`` (its message) with every measure None, since they mean nothing past it."""
+    row: dict[str, Any] = {"controller": kind, "q": q}
+    try:
+        res = finish(plant, ctrl, ref, series, dt, [], comm=False)
+    except (SingularityError, NonFiniteError) as exc:
+        keys = ("e_pos", "e_max", "peak_Tddot", "peak_tau", "effort", "effort_per_vehicle")
+        return {**row, **{k: None for k in keys}, "failed": str(exc)}
+    return {**row, "e_pos": res.e_pos, "e_max": res.e_max, **_point(series["U"], dt),
+            "failed": None}  # fmt: skip
+
+
+def run_gains(
+    sc: Scenario | None = None,
+    q_values: Sequence[float] | None = None,
+    *,
+    quick: bool = False,
+    progress: Callable[[str], None] | None = None,
+    nmpc: bool | None = None,
+) -> dict[str, Any]:
+    """Sweep the flat LQR weight q for Nominal, Approximate and Exact on ``sc``.
+
+    Args:
+        sc: the scenario (default: the paper's N = 4 crossing, model-based measurement); its
+            ``controller`` and ``lqr_q`` are overridden, its ``lqr_r`` is R's weight.
+        q_values: the weights q (default :func:`default_q_values`); ``PAPER_Q`` is always added.
+        quick: the coarser default grid (ignored when ``q_values`` is given).
+        progress: called with one line per stage.
+        nmpc: also sweep the nominal-model NMPC's position weight (``NMPC_W_POS``, rows in
+            ``nmpc_rows``); default: unless ``quick``.
+
+    Returns:
+        A JSON-able dict: ``settings``, ``rows`` (one per controller and q: e_pos, e_max [m],
+        peak_Tddot [N/s²], peak_tau [N m], effort and effort_per_vehicle, ``failed``: None or
+        the check's message), ``findings`` (:func:`gain_findings`) and ``timing`` [s].
+
+    Raises:
+        FlatswarmError: a bad q, or no stabilizing gain for it. A neighbour-list overflow
+        (:class:`~flatswarm.CapacityError`, only above ``ALL_PAIRS_MAX`` vehicles) is raised too:
+        it invalidates a run rather than describing the controller.
+    """
+    sc = sc if sc is not None else Scenario()
+    qs = _q_grid(q_values, quick)
+    say = progress or (lambda _msg: None)
+    caps = size_capacities(sc)
+    plant = plant_network(sc, caps)
+    x0, ref = initial_state(sc, plant), reference(sc)
+    r, m = plant.r, plant.m
+    gains = np.stack([flat_lqr_gain(r, m, LQRWeights(q, sc.lqr_r)) for q in qs])
+    rec = Record(series=True, states=False, comm=False)
+    rows: list[dict[str, Any]] = []
+    timing: dict[str, dict[str, float]] = {}
+    for kind in GAIN_CONTROLLERS:
+        sk = sc.with_(controller=kind)
+
+        def run(K: Array, sk: Scenario = sk) -> dict[str, Array]:
+            ctrl = controller(sk, caps=caps, gain=K)  # K is traced: one compile for every q
+            return rollout(plant, ctrl, x0, ref, steps=sk.steps, dt=sk.dt, record=rec)
+
+        say(f"{kind}: compiling the loop vmapped over {len(qs)} gains")
+        t0 = time.perf_counter()
+        Ks = jnp.asarray(gains)
+        exe = jax.jit(jax.vmap(run)).lower(Ks).compile()
+        t1 = time.perf_counter()
+        raw = {k: np.asarray(v) for k, v in exe(Ks).items()}
+        t2 = time.perf_counter()
+        timing[kind] = {"compile_s": t1 - t0, "run_s": t2 - t1}
+        say(f"{kind}: {len(qs)} runs in {t2 - t1:.1f} s (compile {t1 - t0:.1f} s)")
+        for b, q in enumerate(qs):
+            ctrl = controller(sk, caps=caps, gain=gains[b])
+            series = {k: v[b] for k, v in raw.items()}
+            rows.append(_evaluate(plant, ctrl, ref, series, sk.dt, kind, q))
+    nmpc_rows = (
+        _nmpc_sweep(sc, plant, x0, ref, say) if (nmpc if nmpc is not None else not quick) else []
+    )
+    settings = {
+        "vehicles": sc.vehicles, "duration": sc.duration, "dt": sc.dt,
+        "measurement": sc.measurement, "r_weight": sc.lqr_r, "q_values": qs, "paper_q": PAPER_Q,
+        "controllers": list(GAIN_CONTROLLERS), "quick": quick, "scenario": sc.to_dict(),
+        "effort": "sum over vehicles of sum_k |u_k|^2 dt, u = (Tddot [N/s^2], tau [N m])",
+    }  # fmt: skip
+    settings["nmpc_w_pos"] = [r["q"] for r in nmpc_rows]
+    return {"settings": settings, "rows": rows, "findings": gain_findings(rows), "timing": timing,
+            "nmpc_rows": nmpc_rows}  # fmt: skip
+
+
+#: Position weights of the NMPC sweep (nominal model; w_vel = w_pos / 100, as the defaults).
+NMPC_W_POS = (1e1, 1e2, 1e3, 1e4, 1e5)
+
+
+def _nmpc_sweep(
+    sc: Scenario, plant: Network, x0: Array, ref: Reference, say: Callable[[str], None]
+) -> list[dict[str, Any]]:
+    """The nominal-model NMPC over its position weight: its stiffness is its gain (cheap: the
+    nominal NLP solves in a few ms). Rows as the flatness rows, ``q`` holding w_pos."""
+    from .._simulator import simulate
+    from ..baselines import NMPC, NMPCOptions
+
+    out = []
+    for w in NMPC_W_POS:
+        t0 = time.perf_counter()
+        ctl = NMPC(sc.vehicles, ref, sc.dt, model="nominal",
+                   options=NMPCOptions(w_pos=w, w_vel=w / 100.0))  # fmt: skip
+        row: dict[str, Any] = {"controller": "nmpc-nominal", "q": w}
+        try:
+            res = simulate(plant, ctl, x0, ref, t1=sc.steps * sc.dt, dt=sc.dt, record=True)
+        except (SingularityError, NonFiniteError) as exc:
+            keys = ("e_pos", "e_max", "peak_Tddot", "peak_tau", "effort", "effort_per_vehicle")
+            out.append({**row, **{k: None for k in keys}, "failed": str(exc)})
+            continue
+        assert res.inputs is not None
+        fails = int(np.sum(res.diagnostics["success"] == 0))
+        ms = float(np.median(res.diagnostics["solve_ms"]))
+        row.update(e_pos=res.e_pos, e_max=res.e_max, **_point(res.inputs, sc.dt), failed=None)
+        out.append({**row, "solver_failures": fails, "ms_per_step_median": ms})
+        took = time.perf_counter() - t0
+        say(f"nmpc nominal w_pos = {w:g}: e_pos {res.e_pos:.3g} m ({took:.1f} s)")
+    return out
+
+
+def _curve(rows: list[dict[str, Any]], kind: str) -> list[dict[str, Any]]:
+    return sorted(
+        (r for r in rows if r["controller"] == kind and r["failed"] is None), key=lambda r: r["q"]
+    )
+
+
+def _at(rows: list[dict[str, Any]], kind: str, q: float) -> dict[str, Any] | None:
+    return next((r for r in _curve(rows, kind) if r["q"] == q), None)
+
+
+def _match(rows: list[dict[str, Any]], kind: str, target: dict[str, Any]) -> dict[str, Any]:
+    """Smallest q at which ``kind``'s e_pos reaches target's, interpolated on the log grid."""
+    curve = _curve(rows, kind)
+    goal = target["e_pos"]
+    i = next((j for j, r in enumerate(curve) if r["e_pos"] <= goal), None)
+    out: dict[str, Any] = {"controller": kind, "target_e_pos": goal, "target_effort":
+                           target["effort"]}  # fmt: skip
+    if i is None:
+        best = min(curve, key=lambda r: r["e_pos"]) if curve else None
+        return {**out, "reached": False, "q": None, "bracket": None,
+                "best_e_pos": None if best is None else best["e_pos"],
+                "best_q": None if best is None else best["q"]}  # fmt: skip
+    hi = curve[i]
+    grid = {"q_grid": hi["q"], "effort_ratio_grid": hi["effort"] / target["effort"]}
+    if i == 0:  # already at the smallest q swept: no lower bracket
+        return {**out, "reached": True, "q": None, "bracket": [None, hi["q"]], **grid,
+                "effort_ratio": None}  # fmt: skip
+    lo = curve[i - 1]
+    # log e_pos and log effort are close to linear in log q between grid points.
+    s = (math.log(goal) - math.log(lo["e_pos"])) / (math.log(hi["e_pos"]) - math.log(lo["e_pos"]))
+    q = math.exp(math.log(lo["q"]) + s * (math.log(hi["q"]) - math.log(lo["q"])))
+    eff = math.exp(math.log(lo["effort"]) + s * (math.log(hi["effort"]) - math.log(lo["effort"])))
+    return {**out, "reached": True, "q": q, "bracket": [lo["q"], hi["q"]], **grid,
+            "effort": eff, "effort_ratio": eff / target["effort"]}  # fmt: skip
+
+
+def gain_findings(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The paper point's e_pos and effort per controller, and, for each weaker model, the
+    smallest q at which it matches a stronger model's paper point and what that costs in effort
+    (interpolated in log q between the bracketing grid points, which are given too)."""
+    paper = {k: _at(rows, k, PAPER_Q) for k in GAIN_CONTROLLERS}
+    out: dict[str, Any] = {
+        "paper_point": {
+            k: None if p is None else {"e_pos": p["e_pos"], "effort": p["effort"]}
+            for k, p in paper.items()
+        },
+        "failed": sum(r["failed"] is not None for r in rows),
+        "monotone_e_pos": {
+            k: all(a["e_pos"] >= b["e_pos"] for a, b in pairwise(c))
+            for k in GAIN_CONTROLLERS
+            for c in [_curve(rows, k)]
+        },
+    }
+    for weak, strong in (("nominal", "approximate"), ("nominal", "exact"),
+                         ("approximate", "exact")):  # fmt: skip
+        tgt = paper[strong]
+        out[f"{weak}_matches_{strong}"] = None if tgt is None else _match(rows, weak, tgt)
+    return out
+
+
+def format_gains(result: dict[str, Any]) -> str:
+    """The sweep as a plain-text table, then the findings in words."""
+    head = f"{'controller':<12}{'q':>9}{'e_pos':>12}{'e_max':>12}{'peak|T̈|':>11}"
+    head += f"{'peak|τ|':>11}{'effort':>12}  failed"
+    lines = [head]
+    for r in result["rows"]:
+        if r["failed"] is not None:
+            lines.append(f"{r['controller']:<12}{r['q']:>9.3g}  FAILED: {r['failed']}")
+            continue
+        lines.append(
+            f"{r['controller']:<12}{r['q']:>9.3g}{r['e_pos']:>12.4e}{r['e_max']:>12.4e}"
+            f"{r['peak_Tddot']:>11.4g}{r['peak_tau']:>11.4g}{r['effort']:>12.4e}  -"
+        )
+    for r in result.get("nmpc_rows", []):
+        if r["failed"] is not None:
+            lines.append(f"{'nmpc-nominal':<12}{r['q']:>9.3g}  FAILED: {r['failed']}")
+            continue
+        lines.append(
+            f"{'nmpc-nominal':<12}{r['q']:>9.3g}{r['e_pos']:>12.4e}{r['e_max']:>12.4e}"
+            f"{r['peak_Tddot']:>11.4g}{r['peak_tau']:>11.4g}{r['effort']:>12.4e}  "
+            f"(q column: w_pos; {r['solver_failures']} failed solves)"
+        )
+    f = result["findings"]
+    for key in (
+        "nominal_matches_approximate",
+        "nominal_matches_exact",
+        "approximate_matches_exact",
+    ):
+        mt = f.get(key)
+        if mt is None:
+            continue
+        weak, strong = key.split("_matches_")
+        what = f"{weak} reaches {strong}'s e_pos at q = {PAPER_Q:g} ({mt['target_e_pos']:.4g} m)"
+        if not mt["reached"]:
+            lines.append(f"{what}: not within the sweep (best {mt['best_e_pos']:.4g} m at "
+                         f"q = {mt['best_q']:.3g})")  # fmt: skip
+        elif mt["q"] is None:
+            lines.append(f"{what}: already at the smallest q swept ({mt['q_grid']:.3g})")
+        else:
+            lo, hi = mt["bracket"]
+            lines.append(
+                f"{what}: at q ≈ {mt['q']:.3g} (between grid points {lo:.3g} and {hi:.3g}), "
+                f"effort {mt['effort_ratio']:.3g}× {strong}'s at q = {PAPER_Q:g} "
+                f"({mt['effort_ratio_grid']:.3g}× at grid q = {hi:.3g})"
+            )
+    return "\n".join(lines)
+
+
+def plot_gains(result: dict[str, Any], path: Path) -> Path:
+    """Log-log e_pos against effort, one curve per controller, q at every other decade, the paper's
+    point (q = 100) starred; failed points are left out (they are in the table)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    for kind in GAIN_CONTROLLERS:
+        curve = _curve(result["rows"], kind)
+        if not curve:
+            continue
+        eff = [r["effort"] for r in curve]
+        err = [r["e_pos"] for r in curve]
+        (line,) = ax.loglog(eff, err, "o-", ms=4, label=kind)
+        for r in curve:
+            if r["q"] == PAPER_Q:
+                ax.loglog(r["effort"], r["e_pos"], "*", ms=14, color=line.get_color(), mec="k")
+            if float(np.log10(r["q"]) / 2).is_integer():  # q = 1, 100, 10^4
+                ax.annotate(f"q={r['q']:g}", (r["effort"], r["e_pos"]), fontsize=7,
+                            xytext=(4, 3), textcoords="offset points")  # fmt: skip
+    nm = [r for r in result.get("nmpc_rows", []) if r["failed"] is None]
+    if nm:
+        ax.loglog([r["effort"] for r in nm], [r["e_pos"] for r in nm], "s--", ms=4, color="k",
+                  label="NMPC, nominal model (w_pos swept)")  # fmt: skip
+        for r in nm:
+            ax.annotate(f"w={r['q']:g}", (r["effort"], r["e_pos"]), fontsize=7,
+                        xytext=(4, -9), textcoords="offset points")  # fmt: skip
+    ax.plot([], [], "*", ms=10, color="grey", mec="k", label=f"paper (q = {PAPER_Q:g})")
+    ax.set_xlabel("control effort ∫‖u‖² dt (sum over vehicles)")
+    ax.set_ylabel("e_pos [m]")
+    n = result["settings"]["vehicles"]
+    ax.set_title(f"Gain trade-off, N = {n}: Q = q·I, R = {result['settings']['r_weight']:g}·I")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    out = Path(path)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,162 @@
+"""The gain trade-off sweep (issue 9, §3): a vmapped sweep over q equals plain runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from flatswarm import FlatswarmError, ShapeError, SingularityError
+from flatswarm.control import FlatnessController
+from flatswarm.experiments import Scenario, controller, simulate
+from flatswarm.experiments import _gains as gains_mod
+from flatswarm.experiments._gains import (
+    PAPER_Q,
+    format_gains,
+    gain_findings,
+    plot_gains,
+    run_gains,
+)
+
+#: Two vehicles for half a second: the loop compiles in seconds and downwash still acts.
+TINY = Scenario(vehicles=2, duration=0.5)
+QS = [1.0, 1e4]  # PAPER_Q is added by the sweep
+
+
+@pytest.fixture(scope="module")
+def sweep() -> dict[str, Any]:
+    return run_gains(TINY, QS, nmpc=False)
+
+
+@pytest.fixture(scope="module")
+def plain_exact() -> Any:
+    """A plain simulate of Exact at q = 10^4 with every series recorded."""
+    return simulate(TINY.with_(controller="exact", lqr_q=1e4), record=True)
+
+
+def _row(res: dict[str, Any], kind: str, q: float) -> dict[str, Any]:
+    return next(r for r in res["rows"] if r["controller"] == kind and r["q"] == q)
+
+
+def _fake(kind: str, q: float, e: float, effort: float) -> dict[str, Any]:
+    """A synthetic row of a run that passed its checks."""
+    return {"controller": kind, "q": q, "e_pos": e, "e_max": 2 * e, "peak_Tddot": 1.0,
+            "peak_tau": 0.0, "effort": effort, "failed": None}  # fmt: skip
+
+
+def test_grid_and_json(sweep: dict[str, Any]) -> None:
+    assert sweep["settings"]["q_values"] == [1.0, PAPER_Q, 1e4]
+    assert len(sweep["rows"]) == 9 and all(r["failed"] is None for r in sweep["rows"])
+    json.loads(json.dumps(sweep, allow_nan=False))
+    assert gains_mod.default_q_values()[4] == PAPER_Q == gains_mod.default_q_values(True)[2]
+
+
+def test_sweep_equals_plain_simulate(sweep: dict[str, Any], plain_exact: Any) -> None:
+    row = _row(sweep, "exact", 1e4)
+    assert row["e_pos"] == pytest.approx(plain_exact.e_pos, rel=1e-12, abs=0)
+    assert row["e_max"] == pytest.approx(plain_exact.e_max, rel=1e-12, abs=0)
+    nominal = simulate(TINY.with_(controller="nominal", lqr_q=1.0), record=False)
+    assert _row(sweep, "nominal", 1.0)["e_pos"] == pytest.approx(nominal.e_pos, rel=1e-12, abs=0)
+
+
+def test_effort_and_peaks_match_recorded_inputs(sweep: dict[str, Any], plain_exact: Any) -> None:
+    U, dt = np.asarray(plain_exact.inputs), TINY.dt  # (K, N, 2): T̈, τ
+    per_vehicle = [sum(float(U[k, i] @ U[k, i]) * dt for k in range(U.shape[0])) for i in (0, 1)]
+    row = _row(sweep, "exact", 1e4)
+    assert row["effort_per_vehicle"] == pytest.approx(per_vehicle, rel=1e-10)
+    assert row["effort"] == pytest.approx(sum(per_vehicle), rel=1e-10)
+    assert row["peak_Tddot"] == pytest.approx(np.abs(U[..., 0]).max(), rel=1e-12)
+    assert row["peak_tau"] == pytest.approx(np.abs(U[..., 1]).max(), rel=1e-12, abs=1e-300)
+
+
+def test_exact_error_falls_with_q(sweep: dict[str, Any]) -> None:
+    # Exact cancels the downwash, so stiffer gains only shrink the transient: e_pos falls
+    # strictly (here ~6.6e-6, 3.5e-6, 4.9e-7 m). Nominal's does not: its model-based flat state
+    # is biased by the unmodelled downwash, and stiffer gains act harder on that bias.
+    e = [_row(sweep, "exact", q)["e_pos"] for q in (1.0, PAPER_Q, 1e4)]
+    assert e[0] > e[1] > e[2]
+    assert sweep["findings"]["monotone_e_pos"]["exact"] is True
+
+
+def test_traced_gain_checked_for_shape_only() -> None:
+    r, m = 4, 2
+    good = jnp.stack([jnp.eye(m, r * m), 2.0 * jnp.eye(m, r * m)])  # unstable: not checked
+    ks = jax.vmap(lambda K: jnp.asarray(controller(TINY, gain=K).K))(good)
+    assert ks.shape == (2, m, r * m)
+    bad = jnp.zeros((2, m, r * m + 1))
+    with pytest.raises(ShapeError, match=r"traced gain must have shape \(m, r·m\) = \(2, 8\)"):
+        jax.vmap(lambda K: jnp.asarray(controller(TINY, gain=K).K))(bad)
+    # A concrete gain keeps every check: this one does not stabilize the chain.
+    with pytest.raises(FlatswarmError, match="does not stabilize"):
+        FlatnessController(controller(TINY).model, gain=np.asarray(good[0]))
+
+
+def test_bad_q_refused() -> None:
+    for q in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(FlatswarmError, match="q must be"):
+            run_gains(TINY, [q])
+
+
+def test_failed_point_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    def fail(*args: Any, **kw: Any) -> Any:
+        raise SingularityError("agent 1 left the region at t = 0.3 s")
+
+    monkeypatch.setattr(gains_mod, "finish", fail)
+    row = gains_mod._evaluate(None, None, None, {}, 0.01, "nominal", 1e5)  # type: ignore[arg-type]
+    assert row["failed"] == "agent 1 left the region at t = 0.3 s"
+    assert row["e_pos"] is None and row["effort"] is None
+    rows = [row, _fake("exact", PAPER_Q, 1.0, 1.0)]
+    assert gain_findings(rows)["failed"] == 1
+    assert "FAILED: agent 1 left" in format_gains({"rows": rows, "findings": {}})
+
+
+def test_findings_interpolate_on_the_log_grid() -> None:
+    rows = [_fake("nominal", 1.0, 1e-1, 1.0), _fake("nominal", 10.0, 1e-2, 10.0),
+            _fake("nominal", 100.0, 1e-3, 100.0), _fake("approximate", 100.0, 10**-2.5, 4.0),
+            _fake("exact", 100.0, 1e-6, 4.0)]  # fmt: skip
+    f = gain_findings(rows)
+    mt = f["nominal_matches_approximate"]
+    assert mt["bracket"] == [10.0, 100.0] and mt["q"] == pytest.approx(10**1.5)
+    assert mt["effort_ratio"] == pytest.approx(10**1.5 / 4.0)
+    assert mt["effort_ratio_grid"] == pytest.approx(25.0)
+    assert f["nominal_matches_exact"]["reached"] is False
+    assert f["nominal_matches_exact"]["best_e_pos"] == 1e-3
+    assert "not within the sweep" in format_gains({"rows": rows, "findings": f})
+
+
+def test_table_and_figure(sweep: dict[str, Any], tmp_path: Path) -> None:
+    text = format_gains(sweep)
+    assert len(text.splitlines()) >= 10 and "exact" in text
+    out = plot_gains(sweep, tmp_path / "gains.png")
+    assert out.stat().st_size > 10_000
+
+
+#: The paper's N = 4 e_pos (tests/test_reproduce.py's GOLDEN_TABLE, model-based measurement).
+GOLDEN = {
+    "nominal": 0.05770858880948419,
+    "approximate": 0.02402377910842696,
+    "exact": 8.236344366227041e-06,
+}
+
+
+@pytest.mark.slow
+def test_paper_point_numbers() -> None:
+    res = run_gains(None, [PAPER_Q])
+    for kind, e in GOLDEN.items():
+        assert _row(res, kind, PAPER_Q)["e_pos"] == pytest.approx(e, rel=1e-12, abs=0)
+
+
+@pytest.mark.slow
+def test_nmpc_weight_sweep_rows() -> None:
+    """The nominal-model NMPC sweep reports one row per weight, its stiffness paying off."""
+    res = run_gains(TINY, [100.0], nmpc=True)
+    rows = res["nmpc_rows"]
+    assert [r["q"] for r in rows] == list(res["settings"]["nmpc_w_pos"])
+    ok = [r for r in rows if r["failed"] is None]
+    assert len(ok) >= 3 and all(r["solver_failures"] == 0 for r in ok[1:])
+    assert ok[-1]["e_pos"] < ok[0]["e_pos"]
