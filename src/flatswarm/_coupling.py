@@ -76,6 +76,13 @@ class Coupling:
         pair_domain: optional ``pair_domain(x_j, x_i[, p_j, p_i]) -> bool``, False where the pair
             is singular (e.g. two vehicles at one altitude under downwash); ``in_domain`` is then
             False for i. Evaluated over the same neighbours as ``pair``.
+        order: optional ``order(y_i) -> scalar``, a sort key on one subsystem's flat output y^i:
+            the acyclic order is then the ascending order of the keys at the current state
+            (:meth:`permutation`), not the index order (downwash: minus the altitude, so the
+            vehicle on top comes first). A key rather than a whole permutation so that one agent
+            sorts its own members exactly as the network does. It is read on primal values
+            (never differentiated), from y, which both Λ (X) and Φ (Z) know; ties keep the index
+            order.
     """
 
     delta: Callable[..., Array] | None = None
@@ -94,6 +101,7 @@ class Coupling:
     pair_edge: Callable[..., Array] | None = None
     pair_order: Callable[..., Array] | None = None
     pair_domain: Callable[..., Array] | None = None
+    order: Callable[[Array], Array] | None = None
     _jit: dict[str, Callable[..., Any]] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -132,6 +140,22 @@ class Coupling:
                         f"structure (orders 1..{limit})"
                     )
             object.__setattr__(self, "reads", reads)
+
+    def permutation(self, Y: Array) -> Array:
+        """(N,) int: the subsystems in the acyclic order at flat outputs Y (N, m), first the
+        one acted on by nobody before it; ``arange(N)`` without an ``order``."""
+        N = Y.shape[0]
+        if self.order is None:
+            return jnp.arange(N)
+        keys = jax.vmap(self.order)(jax.lax.stop_gradient(Y))
+        return jnp.argsort(keys, stable=True)
+
+    def ranks(self, Y: Array) -> Array:
+        """(N,) int: each subsystem's place in :meth:`permutation`."""
+        N = Y.shape[0]
+        if self.order is None:
+            return jnp.arange(N)
+        return jnp.zeros(N, jnp.int32).at[self.permutation(Y)].set(jnp.arange(N, dtype=jnp.int32))
 
     @property
     def is_pairwise(self) -> bool:
@@ -260,10 +284,11 @@ class Coupling:
         return on & nb.mask
 
     def order_ok(self, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:
-        """(N,) bool: no j after i in the index order acts on i (lower-triangular couplings).
+        """(N,) bool: no j after i in the acyclic order acts on i (lower-triangular couplings).
 
-        Only pairs that ``pair_order`` marks count, so vehicles far apart may fly in any order.
-        A strongly lower-triangular coupling needs no order: all True.
+        The order is the index order, or the state's with an ``order`` key. Only pairs that
+        ``pair_order`` marks count, so vehicles far apart may fly in any order. A strongly
+        lower-triangular coupling needs no order: all True.
         """
         N = X.shape[0]
         if self.structure == "strong" or self.pair is None:
@@ -271,7 +296,8 @@ class Coupling:
         nb = self.structure_of(X, nb)
         fn = self.pair_order if self.pair_order is not None else self.pair_edge
         on = self.over(lambda a, b, c, d: self._pairs(fn, a, b, c, d), X, nb, P)
-        late = nb.mask & on & (nb.idx > jnp.arange(N)[:, None])
+        rank = self.ranks(X[:, 0])
+        late = nb.mask & on & (rank[nb.idx] > rank[:, None])
         return ~jnp.any(late, axis=1)
 
     def first_order_break(self, X: JointState, P: Any = None) -> tuple[int, int] | None:
@@ -285,7 +311,9 @@ class Coupling:
         fn = self.pair_order if self.pair_order is not None else self.pair_edge
         on = np.asarray(self.over(lambda a, b, c, d: self._pairs(fn, a, b, c, d), Xa, nb, P))
         idx, mask = np.asarray(nb.idx), np.asarray(nb.mask)
-        js = [int(j) for j, o, mk in zip(idx[i], on[i], mask[i], strict=True) if mk and o and j > i]
+        rank = np.asarray(self.ranks(Xa[:, 0]))
+        js = [int(j) for j, o, mk in zip(idx[i], on[i], mask[i], strict=True)
+              if mk and o and rank[j] > rank[i]]  # fmt: skip
         return (min(js), i)
 
     def masked_delta(self, X: JointState, mask: Array, P: Any = None) -> Array:

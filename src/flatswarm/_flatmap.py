@@ -162,7 +162,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 return carry.at[:, i].set(new), None
 
             init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
-            out, _ = jax.lax.scan(body, init, jnp.arange(N))
+            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0]))
             return out
 
         def top_down(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
@@ -196,9 +196,10 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 return carry + onehot[None, :, None] * (new - carry), None
 
             # Start from the uncoupled values, not zeros: rows j ≥ i are never read by row i, but a
-            # coupling evaluated on them (1/T, say) must stay finite.
+            # coupling evaluated on them (1/T, say) must stay finite. The pass runs in the acyclic
+            # order: the index order, or the state's (a coupling's ``order``, read on primal y).
             init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
-            out, _ = jax.lax.scan(body, init, jnp.arange(N))
+            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0]))
             return out
 
         return top_down

@@ -37,7 +37,11 @@ def ancestors(A: np.ndarray) -> np.ndarray:
 
 
 def information_sets(
-    A: np.ndarray, r: int, reads: Mapping[int, Iterable[int]], structure: str
+    A: np.ndarray,
+    r: int,
+    reads: Mapping[int, Iterable[int]],
+    structure: str,
+    perm: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sets S^i_k needed to evaluate Φ^i_k, k = 1..r+1, by the recursion behind Corollaries 1–2.
 
@@ -47,6 +51,8 @@ def information_sets(
         reads: for each order k at which the coupling acts, the substate orders s of other
             subsystems that Δ_k reads (see ``Coupling.read_map``).
         structure: "lower" or "strong".
+        perm: the acyclic order (N,), first the subsystem nobody before it acts on; default the
+            index order.
 
     Returns:
         Boolean array S of shape (r + 1, N, N): ``S[k-1, i, j]`` iff j ∈ S^i_k.
@@ -67,11 +73,12 @@ def information_sets(
         for s in sorted(o for o in orders if o < k):
             cur |= (In @ S[s - 1].astype(np.int64)) > 0
         if structure == "lower" and k <= r and k in orders:
-            # Same-order dependence on Φ^j_k of upstream j < i: top-down pass.
-            for i in range(N):
-                ups = np.flatnonzero(In[i, :i])
+            # Same-order dependence on Φ^j_k of upstream j (earlier in the order): top-down pass.
+            order = np.arange(N) if perm is None else np.asarray(perm)
+            for pos, i in enumerate(order):
+                ups = np.flatnonzero(In[i, order[:pos]])
                 if ups.size:
-                    cur[i] |= cur[ups].any(axis=0)
+                    cur[i] |= cur[order[ups]].any(axis=0)
         S[k - 1] = cur
     return S
 
@@ -96,13 +103,18 @@ def _plan(r: int, reads: Mapping[int, Iterable[int]], structure: str) -> list[tu
 
 
 def set_sizes(
-    idx: Any, edges: Any, r: int, reads: Mapping[int, Iterable[int]], structure: str
+    idx: Any,
+    edges: Any,
+    r: int,
+    reads: Mapping[int, Iterable[int]],
+    structure: str,
+    perm: Any = None,
 ) -> tuple[Any, Any]:
     """|S^i_{r+1}| for every i from padded in-edges, jittable: ((N,) int32, () bool overflow).
 
     Args:
         idx: (N, K) int, candidate j of each i; edges: (N, K) bool, (idx[i, s], i) is an edge.
-        r, reads, structure: as :func:`information_sets`.
+        r, reads, structure, perm: as :func:`information_sets` (perm may be traced).
 
     A strongly lower-triangular coupling whose sets grow by one hop of S_1 only (downwash: Δ
     reads positions) is counted exactly in O(N·K); deeper hops use sorted padded sets of
@@ -142,7 +154,7 @@ def set_sizes(
                     row = S[i] | jax.lax.reduce(got, jnp.uint32(0), jax.lax.bitwise_or, (0,))
                     return S.at[i].set(row), None
 
-                cur, _ = jax.lax.scan(body, cur, jnp.arange(N))
+                cur, _ = jax.lax.scan(body, cur, jnp.arange(N) if perm is None else perm)
             sets.append(cur)
         size = jnp.sum(jax.lax.population_count(sets[-1]), axis=1)
         return size.astype(jnp.int32), jnp.asarray(False)

@@ -538,10 +538,12 @@ class Network:
             if not ok.all():
                 brk = cpl.first_order_break(X, self.params)
                 j, i = brk if brk is not None else (-1, int(np.flatnonzero(~ok)[0]))
+                which = "its order (the coupling's order key)" if cpl.order else "the index order"
                 raise SingularityError(
                     f"{cpl.name}: subsystem j={j} acts on subsystem i={i} but comes after it in "
-                    "the index order; the lower-triangular flat map needs every interacting "
-                    "pair in index order (renumber the subsystems, e.g. by altitude)"
+                    f"{which}; the lower-triangular flat map needs every interacting pair in "
+                    "order (renumber the subsystems, e.g. by altitude, or give the coupling an "
+                    "order key)"
                 )
 
     def _check_finite(self, what: str, A: Array, *, order_offset: int = 0) -> None:
@@ -577,7 +579,10 @@ class Network:
         if self.coupling is None:
             return _graph.information_sets(A, self.r, {}, "strong")
         cpl = self.coupling
-        return _graph.information_sets(A, self.r, cpl.read_map(self.r), cpl.structure)
+        perm = None
+        if cpl.order is not None:
+            perm = np.asarray(cpl.permutation(jnp.asarray(X, jnp.float64)[:, 0]))
+        return _graph.information_sets(A, self.r, cpl.read_map(self.r), cpl.structure, perm)
 
     def information_set(self, i: int, k: int, X: JointState) -> list[int]:
         """Sorted 0-based indices of the subsystems whose flat data Φ^i_k needs at X.

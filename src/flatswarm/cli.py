@@ -254,7 +254,14 @@ def _studies(out: Path, *, quick: bool, log: Any) -> bool:
     rob = run_robustness(quick=quick, progress=log)
     (folders["robustness"] / "results.json").write_text(json.dumps(rob, indent=1))
     plot_robustness(rob, folders["robustness"])
-    texts = (format_compare(cmp), format_gains(gains), format_robustness(rob))
+    from .experiments._overtake import format_overtake, overtake_figures, run_overtake
+
+    over, runs = run_overtake()
+    folder = _output_folder(str(out / "overtake"), OVERTAKE_OUTPUTS)
+    (folder / "results.json").write_text(json.dumps(over, indent=1))
+    overtake_figures(folder, runs)
+    texts = (format_compare(cmp), format_gains(gains), format_robustness(rob),
+             format_overtake(over))  # fmt: skip
     for text in texts:
         for line in text.splitlines():
             _out(line)
@@ -276,6 +283,7 @@ _SIM_FIELDS = {
     "stagger": "stagger",
     "plant_reach": "plant_reach",
     "capacity": "capacity",
+    "ordering": "ordering",
 }
 
 
@@ -465,6 +473,9 @@ STUDY_OUTPUTS = {
     "robustness": ("results.json", "robustness_noise.png", "robustness_mismatch.png",
                    "robustness_loss.png"),
 }  # fmt: skip
+#: The files ``reproduce --all`` writes into ``overtake/``.
+OVERTAKE_OUTPUTS = ("results.json", "overtake_trajectories.png", "overtake_error.png",
+                    "overtake.gif")  # fmt: skip
 #: Most vehicles ``compare`` runs: the NMPC is centralized, its NLP grows like N² per stage.
 COMPARE_MAX_VEHICLES = 64
 
@@ -615,6 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="fixed neighbour-list capacity (default: sized, rerun on overflow)",
     )
+    sim.add_argument("--ordering", choices=("index", "altitude"),
+                     help="exact model's order: fixed index (default) or re-derived by altitude "
+                     "at every step")  # fmt: skip
     sim.add_argument("--record", action="store_true",
                      help="keep the full time series (default: only when small)")  # fmt: skip
     sim.add_argument("--out", help="folder for result.json (and result.png with series)")

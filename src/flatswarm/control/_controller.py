@@ -269,9 +269,10 @@ class FlatnessController(AbstractController):
         if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
             return {"comm": unknown, "valid": valid}
         struct = cpl.structure_of(X, nb)
+        perm = None if cpl.order is None else cpl.permutation(X[:, 0])
         sizes, over = _graph.set_sizes(
             struct.idx, cpl.edges(X, struct, P), self.model.r, cpl.read_map(self.model.r),
-            cpl.structure,
+            cpl.structure, perm,
         )  # fmt: skip
         return {"comm": sizes - 1, "valid": valid, "comm_over": over}
 

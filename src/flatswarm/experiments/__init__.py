@@ -1,8 +1,10 @@
 """The paper's experiments (planar quadrotors crossing under downwash, §6 and the appendix) and
-what goes beyond them: the NMPC comparison and the gain and robustness studies."""
+what goes beyond them: the NMPC comparison, the gain and robustness studies, and overtaking
+in altitude."""
 
 from ._compare import CompareSettings, compare, format_compare, plot_compare
 from ._gains import format_gains, plot_gains, run_gains
+from ._overtake import OVERTAKE, format_overtake, overtake_figures, run_overtake
 from ._reproduce import PAPER_TABLE, acceptance, reproduce
 from ._robustness import format_robustness, plot_robustness, run_robustness
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
@@ -21,6 +23,7 @@ from ._simulation import (
 __all__ = [
     "CONTROLLERS",
     "MEASUREMENTS",
+    "OVERTAKE",
     "PAPER_TABLE",
     "CompareSettings",
     "CrossingResult",
@@ -31,9 +34,11 @@ __all__ = [
     "controller",
     "format_compare",
     "format_gains",
+    "format_overtake",
     "format_robustness",
     "initial_state",
     "model_coupling",
+    "overtake_figures",
     "plant_network",
     "plot_compare",
     "plot_gains",
@@ -41,6 +46,7 @@ __all__ = [
     "reference",
     "reproduce",
     "run_gains",
+    "run_overtake",
     "run_robustness",
     "simulate",
     "simulate_cutoffs",

@@ -21,6 +21,10 @@ from typing import Any, Literal, NamedTuple
 from .._errors import FlatswarmError
 
 ControllerKind = Literal["exact", "approximate", "nominal"]
+OrderingKind = Literal["index", "altitude"]
+ORDERINGS: tuple[str, ...] = ("index", "altitude")
+#: Most climbs one scenario may list.
+MAX_CLIMBS = 1000
 MeasurementKind = Literal["model", "sensor"]
 CONTROLLERS: tuple[str, ...] = ("exact", "approximate", "nominal")
 MEASUREMENTS: tuple[str, ...] = ("model", "sensor")
@@ -179,6 +183,14 @@ class Scenario:
         observer_bandwidth: double pole of the jerk observer [rad/s] in (0, 1e6]; with the sensor
             measurement also ≤ 1/dt (the observer is integrated by explicit Euler).
         lqr_q, lqr_r: flat-space LQR weights, Q = q·I, R = r·I, each in ``LQR_WEIGHT_RANGE``.
+        ordering: the exact model's acyclic order: "index" (default: vehicle i must stay above
+            every later vehicle it interacts with, else the run is rejected) or "altitude"
+            (re-derived from the state at every step, highest first: vehicles may overtake).
+        climbs: altitude changes of the reference, each ``[vehicle, rise [m], t_start [s],
+            t_end [s]]``: the vehicle's reference altitude changes by ``rise`` between the two
+            times along a degree-9 polynomial step whose first four derivatives vanish at both
+            ends, so the reference is smooth up to snap (what r = 4 needs). Its derivatives come
+            from jet, like everything else.
 
     The run's size is bounded too: at most ``MAX_STEPS`` steps and ``MEMORY_BUDGET`` bytes by
     :meth:`estimate`, checked before anything is allocated.
@@ -203,6 +215,8 @@ class Scenario:
     stagger: float = 0.01
     plant_reach: str | tuple[float, float] = "auto"
     capacity: int | None = None
+    ordering: OrderingKind = "index"
+    climbs: tuple[tuple[int, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         n = self.vehicles
@@ -281,8 +295,43 @@ class Scenario:
                 )
             alts = tuple(_number("altitudes", a) for a in self.altitudes)
             object.__setattr__(self, "altitudes", alts)
+        if not isinstance(self.ordering, str) or self.ordering not in ORDERINGS:
+            raise FlatswarmError(
+                f"scenario field 'ordering' must be one of {', '.join(ORDERINGS)}, "
+                f"got {quote(self.ordering)}"
+            )
+        self._check_climbs()
         self._check_size()  # before anything of size N is built
         self._check_altitudes()
+
+    def _check_climbs(self) -> None:
+        cl = self.climbs
+        if not isinstance(cl, (tuple, list)) or len(cl) > MAX_CLIMBS:
+            raise FlatswarmError(
+                f"scenario field 'climbs' must be a list of at most {MAX_CLIMBS} "
+                f"[vehicle, rise, t_start, t_end], got {quote(cl)}"
+            )
+        out = []
+        for c, item in enumerate(cl):
+            if not isinstance(item, (tuple, list)) or len(item) != 4:
+                raise FlatswarmError(
+                    f"scenario field 'climbs' entry {c} must be [vehicle, rise, t_start, t_end], "
+                    f"got {quote(item)}"
+                )
+            i, rise, t0, t1 = item
+            if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < self.vehicles:
+                raise FlatswarmError(
+                    f"scenario field 'climbs' entry {c}: vehicle must be an index in "
+                    f"0..{self.vehicles - 1}, got {quote(i)}"
+                )
+            rise, t0, t1 = (_number("altitudes", v) for v in (rise, t0, t1))
+            if not 0.0 <= t0 < t1 <= self.duration:
+                raise FlatswarmError(
+                    f"scenario field 'climbs' entry {c}: need 0 <= t_start < t_end <= duration "
+                    f"= {self.duration:g} s, got t_start = {t0:g}, t_end = {t1:g}"
+                )
+            out.append((i, rise, t0, t1))
+        object.__setattr__(self, "climbs", tuple(out))
 
     def _check_time(self) -> None:
         T, dt = self.duration, self.dt
@@ -346,10 +395,11 @@ class Scenario:
                     f"scenario field '{field}': vehicles {i - 1} and {i} fly at the same altitude "
                     f"{alts[i]:g} m; downwash F_D is singular there (δy → 0)"
                 )
-            if alts[i] > alts[i - 1]:
+            if alts[i] > alts[i - 1] and self.ordering == "index":
                 raise FlatswarmError(
                     f"scenario field '{field}': vehicle {i} is above vehicle {i - 1}; index order "
-                    "must be the altitude order (highest first) for the lower-triangular coupling"
+                    "must be the altitude order (highest first) for the lower-triangular coupling "
+                    "(or ordering = 'altitude')"
                 )
 
     @property
@@ -415,6 +465,7 @@ class Scenario:
             d["plant_reach"] = list(self.plant_reach)
         if self.altitudes is not None:
             d["altitudes"] = list(self.altitudes)
+        d["climbs"] = [list(c) for c in self.climbs]
         return d
 
     @classmethod
@@ -453,7 +504,7 @@ class Scenario:
                 f"scenario file {name}: unknown field(s) {shown}{more}; "
                 f"known: {', '.join(sorted(known))}"
             )
-        for key in ("cutoff", "altitudes", "plant_reach"):
+        for key in ("cutoff", "altitudes", "plant_reach", "climbs"):
             if key in data and isinstance(data[key], list):
                 data[key] = tuple(data[key])
         data.update(overrides)

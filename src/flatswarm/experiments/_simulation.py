@@ -17,6 +17,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.jet import jet
 
 from .._coupling import Coupling
 from .._neighbours import CapacityError, all_others
@@ -27,6 +28,7 @@ from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import AccelerometerObserver, FlatnessController, LQRWeights, ModelBased
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
+from ..systems._downwash import taper_step
 from ._scenario import ALL_PAIRS_MAX, Scenario
 
 
@@ -39,15 +41,41 @@ def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
     offset = jnp.asarray(sc.column_spacing * (col - (C - 1) / 2)) if C > 1 else 0.0
     alt = jnp.asarray(sc.altitude_list())
     v, T = sc.speed, sc.duration
+    if not sc.climbs:
 
-    def ref(t: Array) -> tuple[Array, Array]:
+        def ref(t: Array) -> tuple[Array, Array]:
+            x = sign * (v * T / 2 - v * t) + offset
+            p = jnp.stack([x, alt], axis=-1)
+            vel = jnp.stack([-sign * v, jnp.zeros(n)], axis=-1)
+            zero = jnp.zeros((n, 2))
+            return jnp.stack([p, vel, zero, zero], axis=1), zero
+
+        return ref
+    who = jnp.asarray([c[0] for c in sc.climbs])
+    rise = jnp.asarray([c[1] for c in sc.climbs])
+    t0 = jnp.asarray([c[2] for c in sc.climbs])
+    t1 = jnp.asarray([c[3] for c in sc.climbs])
+    onto = jnp.asarray(np.arange(n)[:, None] == np.asarray(who)[None, :], float)  # (N, climbs)
+
+    def position(t: Array) -> Array:
         x = sign * (v * T / 2 - v * t) + offset
-        p = jnp.stack([x, alt], axis=-1)
-        vel = jnp.stack([-sign * v, jnp.zeros(n)], axis=-1)
-        zero = jnp.zeros((n, 2))
-        return jnp.stack([p, vel, zero, zero], axis=1), zero
+        y = alt + onto @ (rise * taper_rise((t - t0) / (t1 - t0)))
+        return jnp.stack([x, y], axis=-1)
 
-    return ref
+    def ref_climbing(t: Array) -> tuple[Array, Array]:
+        # p and its four derivatives (v, a, jerk, snap) by Taylor-mode AD: jet's terms are
+        # derivatives, and t's own series is (1, 0, 0, 0).
+        one, zero = jnp.ones_like(t), jnp.zeros_like(t)
+        p, terms = jet(position, (t,), ((one, zero, zero, zero),))
+        return jnp.stack([p, *terms[:3]], axis=1), terms[3]
+
+    return ref_climbing
+
+
+def taper_rise(z: Array) -> Array:
+    """0 for z ≤ 0, 1 for z ≥ 1, a degree-9 polynomial in between whose first four derivatives
+    vanish at both ends (1 − :func:`~flatswarm.systems.taper_step`)."""
+    return 1.0 - taper_step(z)
 
 
 #: Margin on the neighbour counts seen along the reference, for the tracking error.
@@ -118,12 +146,13 @@ def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coup
     params = load_quadrotor_params(rho=sc.rho)
     reach = sc.reach()
     if reach is None:
-        return downwash_coupling(params, mode="exact", torque=sc.torque)
+        return downwash_coupling(params, mode="exact", torque=sc.torque, ordering=sc.ordering)
     cap = caps.plant if role == "plant" else caps.model
     # The plant sums block by block over its padded rows, so it keeps no edge list.
     return downwash_coupling(
         params, mode="exact", torque=sc.torque, reach=reach, capacity=cap[0],
         cell_capacity=cap[1], edge_capacity=None if role == "plant" else cap[2], skin=caps.skin,
+        ordering=sc.ordering,
     )  # fmt: skip
 
 

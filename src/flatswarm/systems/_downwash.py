@@ -158,6 +158,7 @@ def downwash_coupling(
     cell_capacity: int = 8,
     skin: float = 0.2,
     edge_capacity: int | None = None,
+    ordering: Literal["index", "altitude"] = "index",
 ) -> Coupling:
     """Downwash as a pairwise :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
 
@@ -181,6 +182,11 @@ def downwash_coupling(
             inside jit instead of all pairs; needs a finite support (``reach``, or the cut-off).
         cell_capacity, skin, edge_capacity: the cell list's cell capacity, skin [m] and edge-list
             capacity (see CellList).
+        ordering: the exact model's acyclic order: ``"index"`` (default: vehicle i above i+1
+            wherever they interact, else the run is rejected) or ``"altitude"`` (the order is
+            re-derived from the state at every evaluation, highest first, so vehicles may
+            overtake in altitude; edges point only from above, so the graph is acyclic at every
+            state away from equal altitude, which ``pair_domain`` flags).
 
     Only vehicles that interact need an order: the exact model's top-down recursion needs a
     vehicle j that acts on i (inside the cone |δx| < L/2 + κ·δy where the force exceeds
@@ -192,6 +198,8 @@ def downwash_coupling(
     approx = mode == "approximate"
     if mode not in ("exact", "approximate"):
         raise FlatswarmError(f"downwash mode must be 'exact' or 'approximate', got {mode!r}")
+    if ordering not in ("index", "altitude"):
+        raise FlatswarmError(f"downwash ordering must be 'index' or 'altitude', got {ordering!r}")
     # Left as given (float or traced array) so a sweep can vmap over the cut-off.
     cx, cy = cutoff[0], cutoff[1]
     if reach is not None:
@@ -291,6 +299,7 @@ def downwash_coupling(
     acts_on = (2, 4) if torque else (2,)
     reads = (1,) if approx else (1, 3)  # positions, and thrusts T^j of the exact model
     name = f"downwash({mode}{', torque' if torque else ''}"
+    name += ", altitude order" if ordering == "altitude" else ""
     name += f", reach={rx:g}x{ry:g} m)" if reach is not None else ")"
     return Coupling(
         pair=pair,
@@ -306,4 +315,5 @@ def downwash_coupling(
         pair_edge=pair_edge,
         pair_order=None if approx else pair_order,
         pair_domain=pair_domain,
+        order=(lambda y: -y[1]) if ordering == "altitude" else None,
     )
