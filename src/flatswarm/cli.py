@@ -324,9 +324,74 @@ def _scenario(args: argparse.Namespace) -> Any:
     return Scenario(**given)
 
 
+#: ``simulate`` options that mean the same for the 3D crossing, by Scenario3D field.
+_SIM3D_FIELDS = {
+    "vehicles": "vehicles", "controller": "controller", "cutoff": "cutoff", "speed": "speed",
+    "duration": "duration", "rho": "rho", "columns": "per_layer", "spacing": "layer_spacing",
+    "column_spacing": "lane_spacing", "stagger": "stagger",
+}  # fmt: skip
+
+
+def _simulate3d(args: argparse.Namespace) -> int:
+    """``simulate --system quadrotor3d``: the 3D crossing, with the same JSON fields."""
+    from .experiments._crossing3d import Scenario3D, simulate3d
+
+    given: dict[str, Any] = {}
+    for opt in _SIM_FIELDS:
+        v = getattr(args, opt, None)
+        if v is None or v is False:
+            continue
+        if opt not in _SIM3D_FIELDS:
+            raise FlatswarmError(
+                f"argument --{opt.replace('_', '-')}: not available with --system quadrotor3d"
+            )
+        given[_SIM3D_FIELDS[opt]] = tuple(v) if opt == "cutoff" else v
+    if args.record:
+        raise FlatswarmError("argument --record: the 3D crossing always keeps its series")
+    sc = Scenario3D.from_toml(args.scenario, **given) if args.scenario else Scenario3D(**given)
+    out = _output_folder(args.out, SIMULATE_OUTPUTS) if args.out is not None else None
+    import time
+
+    start = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = simulate3d(sc)
+    except FlatswarmError as exc:
+        if args.json:
+            _out(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
+        _say(f"flatswarm: run failed: {exc}")
+        return 3
+    summary = res.summary()
+    summary.setdefault("reruns", 0)  # the 3D coupling sums over all pairs: no lists to rerun
+    wall = time.perf_counter() - start
+    timing = res.result.timing
+    vs = sc.vehicles * sc.steps
+    summary["wall_s"] = {
+        "run": timing.get("run_s", 0.0), "compile": timing.get("compile_s", 0.0), "total": wall,
+    }  # fmt: skip
+    summary["us_per_vehicle_step"] = 1e6 * timing.get("run_s", 0.0) / vs
+    summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
+    if out is not None:
+        (out / "result.json").write_text(json.dumps(summary))
+        from .experiments._crossing3d import plot3d
+
+        plot3d(res, out / "result.png")
+    if args.json:
+        _out(json.dumps(summary))
+    else:
+        _out(
+            f"{sc.controller} controller, 3D quadrotors, N={sc.vehicles}: e_pos = "
+            f"{res.e_pos:.6f} m, e_max = {res.e_max:.6f} m"
+        )
+    return 0
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .experiments import simulate
 
+    if args.system == "quadrotor3d":
+        return _simulate3d(args)
     sc = _scenario(args)
     progress = None
     # A long run reports its progress on stderr, when that is a terminal: a log or a pipe gets
@@ -634,13 +699,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", help="folder for result.json (and result.png with series)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on the last line")
     sim.add_argument("--scenario", help="TOML file with the same fields (options override it)")
+    sim.add_argument("--system", choices=("planar", "quadrotor3d"), default="planar",
+                     help="planar quadrotors (default, the paper's) or 3D quadrotors")  # fmt: skip
     sim.set_defaults(run=_cmd_simulate)
 
     fl = sub.add_parser(
         "fly", help="one process per vehicle over Zenoh: Algorithm 1 distributed for real"
     )
     for a in sim._actions:
-        if a.dest in ("help", "record", "out", "json"):
+        if a.dest in ("help", "record", "out", "json", "system"):
             continue
         fl._add_action(a)
     fl.add_argument(

@@ -1,8 +1,16 @@
 """The paper's experiments (planar quadrotors crossing under downwash, §6 and the appendix) and
-what goes beyond them: the NMPC comparison, the gain and robustness studies, and overtaking
-in altitude."""
+what goes beyond them: the NMPC comparison, the gain and robustness studies, overtaking in
+altitude, and 3D quadrotors."""
 
 from ._compare import CompareSettings, compare, format_compare, plot_compare
+from ._crossing3d import (
+    Crossing3DResult,
+    Scenario3D,
+    animate3d,
+    plot3d,
+    simulate3d,
+    table3d,
+)
 from ._gains import format_gains, plot_gains, run_gains
 from ._overtake import OVERTAKE, format_overtake, overtake_figures, run_overtake
 from ._reproduce import PAPER_TABLE, acceptance, reproduce
@@ -26,9 +34,12 @@ __all__ = [
     "OVERTAKE",
     "PAPER_TABLE",
     "CompareSettings",
+    "Crossing3DResult",
     "CrossingResult",
     "Scenario",
+    "Scenario3D",
     "acceptance",
+    "animate3d",
     "channels",
     "compare",
     "controller",
@@ -40,6 +51,7 @@ __all__ = [
     "model_coupling",
     "overtake_figures",
     "plant_network",
+    "plot3d",
     "plot_compare",
     "plot_gains",
     "plot_robustness",
@@ -49,5 +61,7 @@ __all__ = [
     "run_overtake",
     "run_robustness",
     "simulate",
+    "simulate3d",
     "simulate_cutoffs",
+    "table3d",
 ]
