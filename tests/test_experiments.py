@@ -76,7 +76,7 @@ def _crossing_state(n: int) -> jnp.ndarray:
     return net.flat_to_state(Z, V)[0]
 
 
-@pytest.mark.parametrize("mode", ["exact", "approximate"])
+@pytest.mark.parametrize("mode", ["exact", pytest.param("approximate", marks=pytest.mark.slow)])
 def test_psi_uses_only_the_information_set(mode: str) -> None:
     n = 6
     model = downwash_coupling(mode=mode, cutoff=(0.5, 2.5))  # type: ignore[arg-type]

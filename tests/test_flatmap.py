@@ -16,7 +16,7 @@ RANDOM_CASES = [
     (1, 1, 1, "lower"),
     (3, 1, 2, "strong"),
     (2, 2, 3, "lower"),
-    (4, 3, 2, "lower"),
+    pytest.param(4, 3, 2, "lower", marks=pytest.mark.slow),
     pytest.param(6, 4, 2, "lower", marks=pytest.mark.slow),
     pytest.param(2, 5, 2, "lower", marks=pytest.mark.slow),
     (2, 4, 2, "strong"),
