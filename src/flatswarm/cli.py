@@ -324,6 +324,14 @@ def _scenario(args: argparse.Namespace) -> Any:
     return Scenario(**given)
 
 
+def _add_timing(summary: dict[str, Any], timing: dict[str, float], wall: float, vs: int) -> None:
+    """The JSON timing fields of ``simulate``: wall times, and µs per vehicle-step (vs of them)."""
+    run = timing.get("run_s", 0.0)
+    summary["wall_s"] = {"run": run, "compile": timing.get("compile_s", 0.0), "total": wall}
+    summary["us_per_vehicle_step"] = 1e6 * run / vs
+    summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
+
+
 #: ``simulate`` options that mean the same for the 3D crossing, by Scenario3D field.
 _SIM3D_FIELDS = {
     "vehicles": "vehicles", "controller": "controller", "cutoff": "cutoff", "speed": "speed",
@@ -364,14 +372,7 @@ def _simulate3d(args: argparse.Namespace) -> int:
         return 3
     summary = res.summary()
     summary.setdefault("reruns", 0)  # the 3D coupling sums over all pairs: no lists to rerun
-    wall = time.perf_counter() - start
-    timing = res.result.timing
-    vs = sc.vehicles * sc.steps
-    summary["wall_s"] = {
-        "run": timing.get("run_s", 0.0), "compile": timing.get("compile_s", 0.0), "total": wall,
-    }  # fmt: skip
-    summary["us_per_vehicle_step"] = 1e6 * timing.get("run_s", 0.0) / vs
-    summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
+    _add_timing(summary, res.result.timing, time.perf_counter() - start, sc.vehicles * sc.steps)
     if out is not None:
         (out / "result.json").write_text(json.dumps(summary))
         from .experiments._crossing3d import plot3d
@@ -436,13 +437,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         return 3
     wall = time.perf_counter() - start
     summary = res.summary()
-    timing = res.result.timing
-    vs = sc.vehicles * sc.steps
-    summary["wall_s"] = {
-        "run": timing.get("run_s", 0.0), "compile": timing.get("compile_s", 0.0), "total": wall,
-    }  # fmt: skip
-    summary["us_per_vehicle_step"] = 1e6 * timing.get("run_s", 0.0) / vs
-    summary["us_per_vehicle_step_all_in"] = 1e6 * wall / vs
+    _add_timing(summary, res.result.timing, wall, sc.vehicles * sc.steps)
     if out is not None:
         res.save(out / "result.json")
         if res.result.has_series:

@@ -248,12 +248,10 @@ def format_compare(result: dict[str, Any]) -> str:
 
 def plot_compare(result: dict[str, Any], path: str | Path) -> Path:
     """e_pos against compute time per step (log-log): filled ms/step, hollow ms/call."""
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig = Figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
     colours = {"nominal": "tab:red", "approximate": "tab:orange", "exact": "tab:green"}
     for r in result["rows"]:
         mark = "o" if r["controller"] == "flatness" else "s"
@@ -273,5 +271,4 @@ def plot_compare(result: dict[str, Any], path: str | Path) -> Path:
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=110)
-    plt.close(fig)
     return out

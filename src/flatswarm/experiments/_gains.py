@@ -302,12 +302,10 @@ def format_gains(result: dict[str, Any]) -> str:
 def plot_gains(result: dict[str, Any], path: Path) -> Path:
     """Log-log e_pos against effort, one curve per controller, q at every other decade, the paper's
     point (q = 100) starred; failed points are left out (they are in the table)."""
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    fig = Figure(figsize=(6.4, 4.8))
+    ax = fig.subplots()
     for kind in GAIN_CONTROLLERS:
         curve = _curve(result["rows"], kind)
         if not curve:
@@ -338,5 +336,4 @@ def plot_gains(result: dict[str, Any], path: Path) -> Path:
     out = Path(path)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
-    plt.close(fig)
     return out

@@ -381,10 +381,7 @@ def plot_robustness(result: dict[str, Any], out: Path) -> list[Path]:
     Noise is drawn against σ on log axes, σ = 0 as a dotted line (the clean run); the failures
     are written beside every point that had any.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -396,7 +393,8 @@ def plot_robustness(result: dict[str, Any], out: Path) -> list[Path]:
             continue
         key = _VALUE_KEY[axis]
         meas = list(dict.fromkeys(r["measurement"] for r in result[axis]))
-        fig, axs = plt.subplots(1, len(meas), figsize=(6.4 * len(meas), 4.2), squeeze=False)
+        fig = Figure(figsize=(6.4 * len(meas), 4.2))
+        axs = fig.subplots(1, len(meas), squeeze=False)
         for ax, me in zip(axs[0], meas, strict=True):
             mine = [r for r in result[axis] if r["measurement"] == me]
             values = list(dict.fromkeys(r[key] for r in mine))
@@ -442,6 +440,5 @@ def plot_robustness(result: dict[str, Any], out: Path) -> list[Path]:
         fig.tight_layout()
         p = out / f"robustness_{axis}.png"
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         paths.append(p)
     return paths
