@@ -206,6 +206,20 @@ class FlatnessController(AbstractController):
         """U = Ψ(Z, V) of the model for the whole network, (N, m)."""
         return self._fns["f2s"](Z, V, self.model.params, None, nb)[1]
 
+    def flat_feedback(
+        self, state: ControllerState, obs: Observation, reference: ReferenceValue
+    ) -> tuple[FlatState, VirtualInput, NeighbourCache | None, Neighbours | None]:
+        """The first half of a step, shared by every way of evaluating Ψ: the model's neighbour
+        lists refreshed, Z measured and V = v_ref − K (Z − Z_ref). -> (Z, V, cache, nb)."""
+        cache = state.neighbours
+        cpl = self.model.coupling
+        if cache is not None:
+            assert cpl is not None and cpl.neighbours is not None
+            cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
+        nb = None if cache is None else cache.nb
+        Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
+        return Z, self.virtual_inputs(Z, reference), cache, nb
+
     def step(
         self, state: ControllerState, t: Array, obs: Observation, reference: ReferenceValue
     ) -> tuple[JointInput, ControllerState, dict[str, Array]]:
@@ -214,14 +228,7 @@ class FlatnessController(AbstractController):
         ``info`` holds Z, V, ``comm`` (each agent's |S^i_{r+1} \\ {i}|, from the neighbour
         lists: no (N, N) array) and ``valid`` (False where the model's acyclic order is broken).
         """
-        cache = state.neighbours
-        cpl = self.model.coupling
-        if cache is not None:
-            assert cpl is not None and cpl.neighbours is not None
-            cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
-        nb = None if cache is None else cache.nb
-        Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
-        V = self.virtual_inputs(Z, reference)
+        Z, V, cache, nb = self.flat_feedback(state, obs, reference)
         U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
         meas = self.meas.update(state.measurement, obs, V, state.dt)
         info = {"Z": Z, "V": V, **self.comm_info(obs.X, nb)}

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError, ShapeError
-from .._neighbours import NeighbourCache, cache_update
+from .._neighbours import NeighbourCache
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
 from ._controller import (
@@ -265,14 +265,7 @@ class LossyLinks(AbstractController):
         ``info`` adds ``lost``: () int32, the messages lost among the members' this step.
         """
         c, inner = self._ctrl, state.inner
-        cache = inner.neighbours
-        cpl = c.model.coupling
-        if cache is not None:
-            assert cpl is not None and cpl.neighbours is not None
-            cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
-        nb = None if cache is None else cache.nb
-        Z = c.meas.flat_state(inner.measurement, obs, lambda X: c.flat_map(X, nb))
-        V = c.virtual_inputs(Z, reference)
+        Z, V, cache, nb = c.flat_feedback(inner, obs, reference)
         got = self.delivered(state.step)
         held_z = jnp.where(got[:, :, None, None], Z[None], state.z)
         held_v = jnp.where(got[:, :, None], V[None], state.v)
