@@ -27,6 +27,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 FULL = {
@@ -43,13 +44,9 @@ def columns(controller: str, n: int) -> int:
     return min(100, math.ceil(math.sqrt(n)))
 
 
-def run(controller: str, n: int, duration: float) -> dict[str, float]:
-    """One ``flatswarm simulate --json`` in a fresh process: its summary, wall time, peak RSS."""
-    cmd = [
-        sys.executable, "-m", "flatswarm", "simulate", "--vehicles", str(n),
-        "--columns", str(columns(controller, n)), "--spacing", "2", "--column-spacing", "2",
-        "--controller", controller, "--duration", str(duration), "--json",
-    ]  # fmt: skip
+def launch(cmd: list[str]) -> tuple[dict[str, Any], float, float]:
+    """One ``flatswarm simulate --json`` command in a fresh process: its JSON summary, wall
+    time [s] and peak RSS [GiB]."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout is not None
@@ -59,13 +56,23 @@ def run(controller: str, n: int, duration: float) -> dict[str, float]:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed with exit code {proc.returncode}")
-    res = json.loads(out.strip().splitlines()[-1])
+    return json.loads(out.strip().splitlines()[-1]), wall, usage.ru_maxrss / 2**20
+
+
+def run(controller: str, n: int, duration: float) -> dict[str, float]:
+    """One planar point: its summary, wall time and peak RSS."""
+    cmd = [
+        sys.executable, "-m", "flatswarm", "simulate", "--vehicles", str(n),
+        "--columns", str(columns(controller, n)), "--spacing", "2", "--column-spacing", "2",
+        "--controller", controller, "--duration", str(duration), "--json",
+    ]  # fmt: skip
+    res, wall, rss = launch(cmd)
     steps = res["steps"]
     return {
         "controller": controller, "n": n, "columns": columns(controller, n), "steps": steps,
         "e_pos": res["e_pos"], "compile_s": res["wall_s"]["compile"], "run_s": res["wall_s"]["run"],
         "wall_s": wall, "us_run": res["us_per_vehicle_step"],
-        "us_all_in": 1e6 * wall / (n * steps), "peak_rss_gib": usage.ru_maxrss / 2**20,
+        "us_all_in": 1e6 * wall / (n * steps), "peak_rss_gib": rss,
         "mean_comm_set": res["mean_comm_set"], "bytes_per_vehicle_step":
         res["bytes_per_vehicle_step"],
     }  # fmt: skip

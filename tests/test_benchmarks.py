@@ -14,6 +14,7 @@ CASES = {
     "bench_simulation.py": ["--quick", "--skip-reproduce"],
     "bench_network.py": ["--quick"],
     "bench_scale.py": ["--quick"],
+    "bench_scale3d.py": ["--quick"],
     "bench_neighbours.py": ["--quick"],
     "bench_runtime.py": ["--quick"],
     "bench_compare.py": ["--quick"],
@@ -21,8 +22,8 @@ CASES = {
 #: Smoke tests that spawn many processes, run several closed loops or compile for long: in
 #: ``make test-all`` only
 #: (their libraries are tested directly in make test; keeps make test within its budget).
-SLOW = {"bench_scale.py", "bench_runtime.py", "bench_compare.py", "bench_network.py",
-        "bench_flatmap.py"}  # fmt: skip
+SLOW = {"bench_scale.py", "bench_scale3d.py", "bench_runtime.py", "bench_compare.py",
+        "bench_network.py", "bench_flatmap.py"}  # fmt: skip
 
 
 def test_every_benchmark_has_a_case() -> None:

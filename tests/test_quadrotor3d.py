@@ -252,7 +252,7 @@ def test_crossing_geometry_and_figures(tmp_path: Path) -> None:
     y = np.asarray(ref(jnp.asarray(t))[0][:, :, 0])
     res = fs.SimulationResult(
         t=t, outputs=y + 0.01, references=y, inputs=np.zeros((10, 4, 4)), dt=0.1,
-        channels={"downwash": -0.1 * np.ones((10, 4))},
+        channels={"downwash": -0.1 * np.ones((10, 4))}, tracked=(0, 1, 2),
     )  # fmt: skip
     run = Crossing3DResult(sc, res)
     assert abs(run.e_pos - 0.01 * math.sqrt(3)) < 1e-12 and abs(run.yaw_error_max - 0.01) < 1e-12
@@ -301,7 +301,7 @@ def test_cli_system_quadrotor3d(capsys: pytest.CaptureFixture[str]) -> None:
     planar = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(planar) - {"min_thrust", "min_downwash", "neighbours"} <= set(got)
     assert got["system"] == "quadrotor3d" and got["e_pos"] < 1e-4
-    for bad in (["--torque"], ["--measurement", "sensor"], ["--ordering", "altitude"]):
+    for bad in (["--torque"], ["--measurement", "sensor"], ["--capacity", "8"]):
         assert main(["simulate", "--system", "quadrotor3d", *bad]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "not available with --system quadrotor3d" in err

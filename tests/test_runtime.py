@@ -395,3 +395,19 @@ def test_fly_through_a_router_matches_simulate() -> None:
     res = fly(sc, FlightOptions(router=True))
     assert res.stats["zenoh"]["mode"] == "router" and res.stats["lockstep_complete"] is True
     assert np.max(np.abs(res.states - simulate(sc, record=True).states)) <= 1e-9
+
+
+def test_fly_altitude_order_through_an_overtake() -> None:
+    """``fly`` with the state's order: the lower vehicle climbs past the other (1.4 m aside),
+    each vehicle's members follow the state, and the run equals ``simulate``'s through the
+    swap. (The shipped overtake, shortened to 6 s with the climb over 0.5..2.5 s.)"""
+    from flatswarm.experiments._overtake import OVERTAKE
+
+    sc = OVERTAKE.with_(duration=6.0, climbs=((1, 2.0, 0.5, 2.5),))
+    res = fly(sc)
+    ref = simulate(sc, record=True)
+    assert res.states.shape == ref.states.shape == (600, 2, 4, 2)
+    z = res.states[:, :, 0, 1]
+    assert z[0, 0] > z[0, 1] and z[-1, 1] > z[-1, 0]  # the order did swap
+    assert np.max(np.abs(res.states - ref.states)) <= 1e-9
+    assert res.e_pos <= 1e-3 and res.stats["lockstep_complete"] is True

@@ -80,6 +80,9 @@ class CellList:
             the couplings' sums then run over E pairs instead of N·K.
         skin: margin [units of y] added to the box, so that one list stays valid while the
             subsystems move by less than skin/2 each (across the stages of one RK4 step).
+        axes: the coordinates of y the box constrains (None: all of them). A coupling that
+            acts within a box of positions but whose y also holds an unbounded angle (a 3D
+            quadrotor's y = (p, ψ)) boxes the positions alone: ``axes=(0, 1, 2)``.
     """
 
     lower: tuple[float, ...]
@@ -88,6 +91,7 @@ class CellList:
     cell_capacity: int = 8
     skin: float = 0.0
     edge_capacity: int | None = None
+    axes: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         lo = tuple(float(v) for v in self.lower)
@@ -112,6 +116,18 @@ class CellList:
         s = self.skin
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 <= s < math.inf:
             raise FlatswarmError(f"CellList: skin must be a finite number >= 0, got {s!r}")
+        if self.axes is not None:
+            ax = tuple(self.axes)
+            if (
+                len(ax) != len(lo)
+                or len(set(ax)) != len(ax)
+                or not all(isinstance(a, (int, np.integer)) and a >= 0 for a in ax)
+            ):
+                raise FlatswarmError(
+                    f"CellList: axes must be {len(lo)} distinct coordinate indices >= 0 (one per "
+                    f"box coordinate), got {self.axes!r}"
+                )
+            object.__setattr__(self, "axes", tuple(int(a) for a in ax))
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
         object.__setattr__(self, "capacity", int(self.capacity))
@@ -133,6 +149,18 @@ class CellList:
             for d, (a, b) in enumerate(zip(self.lower, self.upper, strict=True))
         )
 
+    def project(self, Y: Array) -> Array:
+        """The coordinates of Y (..., m) that the box constrains (..., dim)."""
+        Y = jnp.asarray(Y)
+        if self.axes is None:
+            return Y
+        if max(self.axes) >= Y.shape[-1]:
+            raise FlatswarmError(
+                f"CellList boxes coordinates {self.axes} of y, but y has {Y.shape[-1]} "
+                f"(shape {tuple(Y.shape)})"
+            )
+        return Y[..., jnp.asarray(self.axes)]
+
     def with_capacity(
         self, capacity: int, cell_capacity: int | None = None, edge_capacity: int | None = None
     ) -> CellList:
@@ -153,7 +181,7 @@ class CellList:
 
     def __call__(self, Y: Array) -> Neighbours:
         """Neighbours of every subsystem from the flat outputs Y (N, m); jittable, O(N log N)."""
-        Y = jax.lax.stop_gradient(jnp.asarray(Y))
+        Y = jax.lax.stop_gradient(self.project(Y))
         N, m = Y.shape
         if m != self.dim:
             raise FlatswarmError(
@@ -239,7 +267,7 @@ class NeighbourCache(NamedTuple):
 
     Attributes:
         nb: the current list.
-        at: (N, m) flat outputs where it was built.
+        at: (N, dim) flat outputs where it was built (the boxed coordinates).
         worst: (4,) int32: over every build, the most candidates of one subsystem, the fullest
             cell and the most candidates in all; and 1 if a list was ever used beyond its skin.
         builds: () int32: searches so far.
@@ -255,15 +283,16 @@ def cache_init(cells: CellList, Y: Array) -> NeighbourCache:
     """Build the first list at Y (N, m)."""
     Y = jax.lax.stop_gradient(jnp.asarray(Y))
     nb = cells(Y)
+    Y = cells.project(Y)
     worst = jnp.stack(
         [jnp.max(nb.counts), nb.occupancy, jnp.sum(nb.counts), jnp.asarray(0, jnp.int32)]
     )
     return NeighbourCache(nb, Y, worst.astype(jnp.int32), jnp.asarray(1, jnp.int32))
 
 
-def displacement(cache: NeighbourCache, Y: Array) -> Array:
-    """() largest move of one subsystem since the list was built."""
-    return jnp.max(jnp.linalg.norm(jax.lax.stop_gradient(Y) - cache.at, axis=-1))
+def displacement(cells: CellList, cache: NeighbourCache, Y: Array) -> Array:
+    """() largest move of one subsystem since the list was built (in the boxed coordinates)."""
+    return jnp.max(jnp.linalg.norm(jax.lax.stop_gradient(cells.project(Y)) - cache.at, axis=-1))
 
 
 def cache_update(cells: CellList, cache: NeighbourCache, Y: Array, limit: float) -> NeighbourCache:
@@ -274,12 +303,12 @@ def cache_update(cells: CellList, cache: NeighbourCache, Y: Array, limit: float)
         worst = jnp.maximum(c.worst, new.worst)
         return NeighbourCache(new.nb, new.at, worst, c.builds + 1)
 
-    return jax.lax.cond(displacement(cache, Y) > limit, rebuild, lambda c: c, cache)
+    return jax.lax.cond(displacement(cells, cache, Y) > limit, rebuild, lambda c: c, cache)
 
 
 def mark_stale(cells: CellList, cache: NeighbourCache, Y: Array) -> NeighbourCache:
     """Flag the cache if Y lies beyond the skin of the list it was evaluated with."""
-    stale = (displacement(cache, Y) > cells.skin / 2).astype(jnp.int32)
+    stale = (displacement(cells, cache, Y) > cells.skin / 2).astype(jnp.int32)
     return cache._replace(worst=cache.worst.at[3].max(stale))
 
 

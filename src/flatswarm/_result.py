@@ -42,6 +42,7 @@ class SimulationResult:
         n: number of agents.
         diagnostics: the controller's own per-step scalars (K,) by name, e.g. an NMPC's
             ``solve_ms``, ``iterations`` and ``success``.
+        tracked: the coordinates of y the errors measure (None: all).
     """
 
     t: np.ndarray
@@ -65,6 +66,7 @@ class SimulationResult:
     neighbours: dict[str, Any] = field(default_factory=dict)
     n: int = 0
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    tracked: tuple[int, ...] | None = None
 
     @property
     def has_series(self) -> bool:
@@ -73,10 +75,13 @@ class SimulationResult:
 
     @property
     def errors(self) -> np.ndarray:
-        """‖y^i(kτ) − y^i_ref(kτ)‖, shape (K, N) (needs the series)."""
+        """‖y^i(kτ) − y^i_ref(kτ)‖ over the ``tracked`` coordinates, (K, N) (needs the series)."""
         if self.outputs is None or self.references is None:
             raise ValueError("this run kept no series (Record(series=True) keeps them)")
-        return np.linalg.norm(self.outputs - self.references, axis=-1)
+        gap = self.outputs - self.references
+        if self.tracked is not None:
+            gap = gap[..., list(self.tracked)]
+        return np.linalg.norm(gap, axis=-1)
 
     @property
     def duration(self) -> float:

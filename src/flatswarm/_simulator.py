@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -89,6 +89,23 @@ def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointStat
     return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def tracked_axes(tracked: Sequence[int] | None, m: int) -> tuple[int, ...] | None:
+    """``tracked`` checked against y's m coordinates (None: all)."""
+    if tracked is None:
+        return None
+    ax = tuple(tracked)
+    if (
+        not ax
+        or len(set(ax)) != len(ax)
+        or not all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in ax)
+        or not all(0 <= a < m for a in ax)
+    ):
+        raise FlatswarmError(
+            f"tracked must be distinct coordinate indices of y in [0, {m}), got {tracked!r}"
+        )
+    return tuple(int(a) for a in ax)
+
+
 def step_count(t1: float, dt: float) -> int:
     """t1/dt as an integer, or a :class:`FlatswarmError` naming the fields."""
     for name, v in (("t1", t1), ("dt", dt)):
@@ -117,6 +134,7 @@ def simulate(
     channels: Mapping[str, Channel] | None = None,
     progress: Callable[[int, int], None] | None = None,
     shard: bool | None = None,
+    tracked: Sequence[int] | None = None,
 ) -> SimulationResult:
     """Run ``controller`` on ``plant`` from x0 for t1 seconds at control period dt.
 
@@ -135,6 +153,9 @@ def simulate(
         shard: split the agent axis over the visible devices (a 1-D ``jax.sharding`` mesh);
             None (default): when there is more than one device and it divides N. XLA
             partitions the loop; a neighbour gather across shards becomes communication.
+        tracked: the coordinates of the flat output y that the tracking error ‖y − y_ref‖
+            (e_pos, e_max) measures; None (default): all of them. A 3D quadrotor's y = (p, ψ)
+            mixes metres and radians: ``tracked=(0, 1, 2)`` is its position error.
 
     Returns:
         A :class:`SimulationResult` with samples at t = dt, 2 dt, …, t1.
@@ -198,6 +219,7 @@ def simulate(
     q = controller.truth_orders
     if q > r:
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
+    track = tracked_axes(tracked, m)
 
     devices = jax.devices()
     use = (len(devices) > 1 and N % len(devices) == 0) if shard is None else bool(shard)
@@ -211,7 +233,7 @@ def simulate(
         X0 = jax.device_put(
             X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents"))
         )
-    loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}))
+    loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}), track)
     t_start = time.perf_counter()
     t0 = time.perf_counter()
     init = jax.jit(loop.init).lower(X0).compile()
@@ -238,7 +260,7 @@ def simulate(
     run_s = time.perf_counter() - t_start - compile_s
     series = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     series.update({k: np.asarray(v) for k, v in loop.reductions(carry).items()})
-    res = finish(plant, controller, reference, series, dt, list(channels or {}))
+    res = finish(plant, controller, reference, series, dt, list(channels or {}), tracked=track)
     return replace(res, timing={"compile_s": compile_s, "run_s": run_s})
 
 
@@ -252,6 +274,7 @@ def rollout(
     dt: float,
     record: Record | None = None,
     channels: Mapping[str, Channel] | None = None,
+    tracked: Sequence[int] | None = None,
 ) -> dict[str, Array]:
     """The closed loop as a pure, traceable function: the recorded series (K, ...) by name.
 
@@ -263,6 +286,7 @@ def rollout(
     )  # fmt: skip
     loop = _compose(
         plant, controller, reference, dt, controller.truth_orders, rec, dict(channels or {}),
+        tracked_axes(tracked, plant.state_shape[2]),
     )  # fmt: skip
     carry, series = jax.lax.scan(loop.body, loop.init(jnp.asarray(x0)), jnp.arange(steps))
     return {**series, **loop.reductions(carry)}
@@ -277,6 +301,7 @@ def finish(
     channel_names: list[str],
     *,
     comm: bool = True,
+    tracked: Sequence[int] | None = None,
 ) -> SimulationResult:
     """Check a run (raising at the first invalid step, or on a neighbour overflow) and build
     its result from the series and reductions of :func:`rollout`."""
@@ -324,6 +349,7 @@ def finish(
         neighbours=_neighbour_meta(plant, controller, series),
         n=N,
         diagnostics={k[5:]: series[k] for k in series if k.startswith("diag:")},
+        tracked=tracked_axes(tracked, plant.state_shape[2]),
     )
 
 
@@ -350,6 +376,7 @@ def _compose(
     q: int,
     rec: Record,
     channels: dict[str, Channel],
+    tracked: tuple[int, ...] | None = None,
 ) -> _Loop:
     """The loop, composed once from the options: no branch on them runs inside the scan."""
     _, _, field_p = plant.maps()
@@ -368,6 +395,9 @@ def _compose(
             f"{cpl.name if cpl else 'plant'}: a plant's neighbour list needs skin > 0, since the "
             "vehicles move during each step (CellList(skin=...))"
         )
+
+    def boxed(Y: Array) -> Array:
+        return Y if cells is None else cells.project(Y)
 
     def observe(X: Array, nb: Neighbours | None) -> Observation:
         return Observation(X, None if sensors is None else sensors(X, P, nb))
@@ -416,7 +446,8 @@ def _compose(
             assert cells is not None
             pc = mark_stale(cells, pc, Xn[:, 0])
         y_ref = reference((k + 1) * dt)[0][:, 0]
-        err = jnp.linalg.norm(Xn[:, 0] - y_ref, axis=-1)
+        gap = Xn[:, 0] - y_ref
+        err = jnp.linalg.norm(gap if tracked is None else gap[:, jnp.asarray(tracked)], axis=-1)
         comm = info.get("comm", jnp.zeros(N, jnp.int32))
         ok = jnp.all(jnp.isfinite(Xn), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
         dom = cpl.in_domain(Xn, P, nb) if cpl is not None and cpl.has_domain else ok | True
@@ -442,7 +473,7 @@ def _compose(
                 jnp.any(comm < 0), -1, jnp.maximum(acc["comm_max"], jnp.max(comm))
             ).astype(jnp.int32),
             "fail": fail,
-            "move": jnp.max(jnp.linalg.norm(Xn[:, 0] - X[:, 0], axis=-1)),
+            "move": jnp.max(jnp.linalg.norm(boxed(Xn[:, 0]) - boxed(X[:, 0]), axis=-1)),
             "comm_over": acc["comm_over"] | info.get("comm_over", jnp.asarray(False)),
         }
         out: dict[str, Array] = {"messages": jnp.sum(comm)}

@@ -336,8 +336,22 @@ def _add_timing(summary: dict[str, Any], timing: dict[str, float], wall: float, 
 _SIM3D_FIELDS = {
     "vehicles": "vehicles", "controller": "controller", "cutoff": "cutoff", "speed": "speed",
     "duration": "duration", "rho": "rho", "columns": "per_layer", "spacing": "layer_spacing",
-    "column_spacing": "lane_spacing", "stagger": "stagger",
+    "column_spacing": "lane_spacing", "stagger": "stagger", "plant_reach": "plant_reach",
+    "ordering": "ordering",
 }  # fmt: skip
+
+
+def _check_record_size(steps: int, n: int, r: int, m: int) -> None:
+    """``--record`` refused up front when its series would exceed the simulator's limit."""
+    from ._simulator import MAX_RECORD_BYTES, Record
+
+    size = steps * Record(series=True).bytes_per_step(n, r, m, 2)
+    if size > MAX_RECORD_BYTES:
+        raise FlatswarmError(
+            f"argument --record: {steps} steps of {n} vehicles need about "
+            f"{size / 2**30:.1f} GiB of series (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB); "
+            "leave out --record (the run then keeps its reductions only) or run fewer steps"
+        )
 
 
 def _simulate3d(args: argparse.Namespace) -> int:
@@ -353,10 +367,14 @@ def _simulate3d(args: argparse.Namespace) -> int:
             raise FlatswarmError(
                 f"argument --{opt.replace('_', '-')}: not available with --system quadrotor3d"
             )
-        given[_SIM3D_FIELDS[opt]] = tuple(v) if opt == "cutoff" else v
-    if args.record:
-        raise FlatswarmError("argument --record: the 3D crossing always keeps its series")
+        if opt == "cutoff":
+            v = tuple(v)
+        elif opt == "plant_reach":
+            v = _reach(v)
+        given[_SIM3D_FIELDS[opt]] = v
     sc = Scenario3D.from_toml(args.scenario, **given) if args.scenario else Scenario3D(**given)
+    if args.record:
+        _check_record_size(sc.steps, sc.vehicles, 4, 4)
     out = _output_folder(args.out, SIMULATE_OUTPUTS) if args.out is not None else None
     import time
 
@@ -364,20 +382,20 @@ def _simulate3d(args: argparse.Namespace) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            res = simulate3d(sc)
+            res = simulate3d(sc, record=True if args.record else None)
     except FlatswarmError as exc:
         if args.json:
             _out(json.dumps({"error": str(exc), "scenario": sc.to_dict()}))
         _say(f"flatswarm: run failed: {exc}")
         return 3
     summary = res.summary()
-    summary.setdefault("reruns", 0)  # the 3D coupling sums over all pairs: no lists to rerun
     _add_timing(summary, res.result.timing, time.perf_counter() - start, sc.vehicles * sc.steps)
     if out is not None:
         (out / "result.json").write_text(json.dumps(summary))
         from .experiments._crossing3d import plot3d
 
-        plot3d(res, out / "result.png")
+        if res.result.has_series:
+            plot3d(res, out / "result.png")
     if args.json:
         _out(json.dumps(summary))
     else:
@@ -407,17 +425,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     import time
 
-    from ._simulator import MAX_RECORD_BYTES, Record
-
     out = _output_folder(args.out, SIMULATE_OUTPUTS) if args.out is not None else None
     if args.record:
-        size = sc.steps * Record(series=True).bytes_per_step(sc.vehicles, 4, 2, 2)
-        if size > MAX_RECORD_BYTES:
-            raise FlatswarmError(
-                f"argument --record: {sc.steps} steps of {sc.vehicles} vehicles need about "
-                f"{size / 2**30:.1f} GiB of series (limit {MAX_RECORD_BYTES / 2**30:.0f} GiB); "
-                "leave out --record (the run then keeps its reductions only) or run fewer steps"
-            )
+        _check_record_size(sc.steps, sc.vehicles, 4, 2)
     start = time.perf_counter()
     kwargs: dict[str, Any] = {}
     if progress is not None:

@@ -18,17 +18,32 @@ import numpy as np
 
 from .._coupling import Coupling
 from .._errors import FlatswarmError
+from .._neighbours import all_others
 from .._network import Network
 from .._result import SimulationResult
 from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import FlatnessController, LQRWeights, ModelBased
-from ..systems._downwash3d import downwash3d_coupling
+from ..systems._downwash import TAPER
+from ..systems._downwash3d import NODES, NODES_RANGE, downwash3d_coupling
 from ..systems._quadrotor3d import load_quadrotor3d_params, quadrotor3d, vehicle3d_params
-from ._scenario import CONTROLLERS, ControllerKind, _read_toml, quote
+from ._scenario import (
+    ALL_PAIRS_MAX,
+    CONTROLLERS,
+    ControllerKind,
+    OrderingKind,
+    _read_toml,
+    quote,
+)
+from ._simulation import Capacities, measure_capacities, run_growing
 
-#: Largest N of a 3D scenario: every sum runs over all pairs (no neighbour lists yet).
-MAX_VEHICLES3D = 256
+#: Largest N of a 3D scenario. Above ``ALL_PAIRS_MAX`` the plant's downwash is truncated at
+#: ``DEFAULT_REACH3D`` (``plant_reach = "auto"``) and every sum runs over neighbour lists.
+MAX_VEHICLES3D = 10**5
+#: Reach (R_h, R_z) [m] of the truncated 3D plant downwash when ``plant_reach = "auto"`` and
+#: N > ``ALL_PAIRS_MAX``: full force within (2.25, 4.25) m, tapered to zero at the reach (the
+#: planar default); at most 0.0022 N dropped per pair at hover (downwash3d_tail_bound).
+DEFAULT_REACH3D = (2.75, 4.75)
 #: Most steps of a 3D run.
 MAX_STEPS3D = 10**6
 
@@ -45,6 +60,7 @@ _RANGES3D: dict[str, tuple[float, float, bool]] = {
     "stagger": (0.0, 1e3, False),
     "lqr_q": (1e-8, 1e8, False),
     "lqr_r": (1e-8, 1e8, False),
+    "plant_reach": (0.0, 1e4, True),
 }
 
 
@@ -87,6 +103,16 @@ class Scenario3D:
             when C > 1), turn [deg] (default 90), stagger [m] between lanes (default 0.01, so
             that index order is altitude order; stagger·(C−1) < layer_spacing).
         lqr_q, lqr_r: flat-space LQR weights Q = q·I_16, R = r·I_4 (default 100, 1).
+        plant_reach: the plant's downwash range: "all" (every vehicle above), [R_h, R_z] [m]
+            (truncated and tapered, see :func:`~flatswarm.systems.downwash3d_coupling`), or
+            "auto" (default): "all" up to N = ``ALL_PAIRS_MAX``, else ``DEFAULT_REACH3D``. A
+            truncated plant, and the approximate model above ``ALL_PAIRS_MAX``, sum over
+            neighbour lists sized along the reference.
+        ordering: the exact model's acyclic order, "index" (default; the layout's index order
+            is altitude order) or "altitude" (re-derived from the state at every step).
+        nodes: points of the downwash's disk quadrature, in the plant and in both models
+            (default 48; 16 keep 1e-10 where vehicles stay 0.5 m apart vertically, at a third
+            of the cost: see :func:`~flatswarm.systems.downwash3d_coupling`).
 
     The measurement is model-based (Z = Λ through the controller's own model), the planar
     default; the initial state is on the reference, trimmed by the plant's exact flat map.
@@ -106,6 +132,9 @@ class Scenario3D:
     stagger: float = 0.01
     lqr_q: float = 100.0
     lqr_r: float = 1.0
+    plant_reach: str | tuple[float, float] = "auto"
+    ordering: OrderingKind = "index"
+    nodes: int = NODES
 
     def __post_init__(self) -> None:
         for name, hi in (("vehicles", MAX_VEHICLES3D), ("per_layer", MAX_VEHICLES3D)):
@@ -125,7 +154,7 @@ class Scenario3D:
             )
         object.__setattr__(self, "cutoff", tuple(_num("cutoff", c) for c in self.cutoff))
         for name in _RANGES3D:
-            if name != "cutoff":
+            if name not in ("cutoff", "plant_reach"):
                 object.__setattr__(self, name, _num(name, getattr(self, name)))
         if self.dt > self.duration:
             raise FlatswarmError(
@@ -138,6 +167,31 @@ class Scenario3D:
             raise FlatswarmError(
                 f"scenario field 'dt' ({quote(self.dt)}) must divide 'duration' "
                 f"({quote(self.duration)}) into at most {MAX_STEPS3D} whole steps"
+            )
+        reach = self.plant_reach
+        if isinstance(reach, (tuple, list)) and len(reach) == 2:
+            rr = tuple(_num("plant_reach", v) for v in reach)
+            if not (rr[0] > TAPER + 0.15 and rr[1] > TAPER):
+                raise FlatswarmError(
+                    f"scenario field 'plant_reach': [R_h, R_z] must exceed [{TAPER + 0.15:g}, "
+                    f"{TAPER:g}] m (half a vehicle plus the {TAPER:g} m taper), got {quote(reach)}"
+                )
+            object.__setattr__(self, "plant_reach", rr)
+        elif not (isinstance(reach, str) and reach in ("auto", "all")):
+            raise FlatswarmError(
+                'scenario field \'plant_reach\' must be "auto", "all" or two numbers [R_h, R_z], '
+                f"got {quote(reach)}"
+            )
+        lo, hi = NODES_RANGE
+        n = self.nodes
+        if isinstance(n, bool) or not isinstance(n, int) or not lo <= n <= hi:
+            raise FlatswarmError(
+                f"scenario field 'nodes' must be an integer in [{lo}, {hi}], got {quote(n)}"
+            )
+        if not isinstance(self.ordering, str) or self.ordering not in ("index", "altitude"):
+            raise FlatswarmError(
+                "scenario field 'ordering' must be one of index, altitude, "
+                f"got {quote(self.ordering)}"
             )
         C = min(self.per_layer, self.vehicles)
         if C > 1 and self.lane_spacing <= 0.3:
@@ -162,6 +216,15 @@ class Scenario3D:
         """L = ceil(N / C)."""
         return -(-self.vehicles // self.per_layer)
 
+    def reach(self) -> tuple[float, float] | None:
+        """The plant's downwash reach (R_h, R_z) [m], or None for all pairs."""
+        if self.plant_reach == "all":
+            return None
+        if self.plant_reach == "auto":
+            return None if self.vehicles <= ALL_PAIRS_MAX else DEFAULT_REACH3D
+        assert isinstance(self.plant_reach, tuple)
+        return (float(self.plant_reach[0]), float(self.plant_reach[1]))
+
     def with_(self, **changes: Any) -> Scenario3D:
         """A validated copy with some fields changed."""
         return replace(self, **changes)
@@ -170,6 +233,8 @@ class Scenario3D:
         """Plain dict for JSON."""
         d = asdict(self)
         d["cutoff"] = list(self.cutoff)
+        if isinstance(self.plant_reach, tuple):
+            d["plant_reach"] = list(self.plant_reach)
         return d
 
     @classmethod
@@ -222,28 +287,66 @@ def _params(sc: Scenario3D) -> Any:
     return load_quadrotor3d_params(rho=sc.rho)
 
 
-def model_coupling3d(sc: Scenario3D) -> Coupling | None:
-    """The controller's model: the plant's exact downwash, the cut-off one, or none."""
+def _plant_coupling3d(sc: Scenario3D, caps: Capacities, role: str = "plant") -> Coupling:
+    reach = sc.reach()
+    if reach is None:
+        return downwash3d_coupling(_params(sc), mode="exact", ordering=sc.ordering, nodes=sc.nodes)
+    K, M, E = caps.plant if role == "plant" else caps.model
+    # The plant sums block by block over its padded rows, so it keeps no edge list.
+    return downwash3d_coupling(
+        _params(sc), mode="exact", reach=reach, capacity=K, cell_capacity=M,
+        edge_capacity=None if role == "plant" else E, skin=caps.skin, ordering=sc.ordering,
+        nodes=sc.nodes,
+    )  # fmt: skip
+
+
+def model_coupling3d(sc: Scenario3D, caps: Capacities | None = None) -> Coupling | None:
+    """The controller's model: the plant's exact downwash, the cut-off one (over neighbour
+    lists above ``ALL_PAIRS_MAX``), or none."""
+    c = caps or Capacities()
     if sc.controller == "nominal":
         return None
-    return downwash3d_coupling(_params(sc), mode=sc.controller, cutoff=sc.cutoff)
+    if sc.controller == "exact":
+        return _plant_coupling3d(sc, c, "model")
+    if sc.vehicles <= ALL_PAIRS_MAX:
+        return downwash3d_coupling(
+            _params(sc), mode="approximate", cutoff=sc.cutoff, nodes=sc.nodes
+        )
+    K, M, E = c.model
+    return downwash3d_coupling(
+        _params(sc), mode="approximate", cutoff=sc.cutoff, capacity=K, cell_capacity=M,
+        edge_capacity=E, skin=c.skin, nodes=sc.nodes,
+    )  # fmt: skip
 
 
-def plant_network3d(sc: Scenario3D) -> Network:
-    """The true network: 3D quadrotors under exact downwash, over all pairs (unvalidated: the
-    library's maps declare their structure, and the tests validate this very construction)."""
+def size_capacities3d(sc: Scenario3D) -> Capacities:
+    """Neighbour-list capacities from the neighbours seen along the reference, plus a margin
+    (as the planar :func:`~flatswarm.experiments.size_capacities`)."""
+    skin = max(0.2, 8.0 * sc.speed * sc.dt)  # a plant list outlasts twice a step's move
+    big = Capacities((64, 64, None), (64, 64, None), skin)
+    found = measure_capacities(
+        reference3d(sc), sc.duration, sc.vehicles,
+        {"plant": _plant_coupling3d(sc, big), "model": model_coupling3d(sc, big)},
+    )  # fmt: skip
+    return Capacities(found["plant"], found["model"], skin)
+
+
+def plant_network3d(sc: Scenario3D, caps: Capacities | None = None) -> Network:
+    """The true network: 3D quadrotors under exact downwash, over all pairs or, with a finite
+    reach, over neighbour lists (unvalidated: the library's maps declare their structure, and
+    the tests validate this very construction)."""
     p = _params(sc)
     return Network(
-        quadrotor3d(p), n=sc.vehicles, coupling=downwash3d_coupling(p, mode="exact"),
+        quadrotor3d(p), n=sc.vehicles, coupling=_plant_coupling3d(sc, caps or Capacities()),
         params=vehicle3d_params(p, sc.vehicles), validate=False,
     )  # fmt: skip
 
 
-def controller3d(sc: Scenario3D) -> FlatnessController:
+def controller3d(sc: Scenario3D, caps: Capacities | None = None) -> FlatnessController:
     """Algorithm 1 with the scenario's model, LQR weights and the model-based measurement."""
     p = _params(sc)
     model = Network(
-        quadrotor3d(p), n=sc.vehicles, coupling=model_coupling3d(sc),
+        quadrotor3d(p), n=sc.vehicles, coupling=model_coupling3d(sc, caps),
         params=vehicle3d_params(p, sc.vehicles), validate=False,
     )  # fmt: skip
     return FlatnessController(model, gain=LQRWeights(sc.lqr_q, sc.lqr_r), measurement=ModelBased())
@@ -260,12 +363,14 @@ def channels3d(plant: Network) -> dict[str, Callable[[Array, Array], Array]]:
     """Thrust [N] and vertical downwash force [N] of each vehicle, recorded with every run."""
     cpl, P = plant.coupling, plant.params
     assert cpl is not None
+    # All pairs (the reach is inside pair): a list here would go unchecked for overflow.
+    everyone = all_others(plant.n) if plant.n <= ALL_PAIRS_MAX else None
 
     def thrust(X: Array, U: Array) -> Array:
         return X[:, 2, 0]
 
     def downwash(X: Array, U: Array) -> Array:
-        return cpl.eval(X, P)[:, 1, 2] * P["mass"]
+        return cpl.eval(X, P, everyone)[:, 1, 2] * P["mass"]
 
     return {"thrust": thrust, "downwash": downwash}
 
@@ -274,9 +379,9 @@ def channels3d(plant: Network) -> dict[str, Callable[[Array, Array], Array]]:
 class Crossing3DResult:
     """One 3D run: the generic result plus the scenario and its words.
 
-    The generic ``result.e_pos`` averages ‖y − y_ref‖ over the whole flat output, yaw included
-    [m and rad]; :attr:`e_pos` here is the position error alone (yaw, which no force here
-    disturbs, is reported as :attr:`yaw_error_max`).
+    The run tracks the position error alone (``tracked=(0, 1, 2)``: y = (p, ψ) mixes metres
+    and radians), so ``e_pos``, ``e_max`` and ``errors`` are in metres; yaw, which no force here
+    disturbs, is reported as :attr:`yaw_error_max` (when the series were kept).
     """
 
     scenario: Scenario3D
@@ -306,48 +411,65 @@ class Crossing3DResult:
 
     @property
     def errors(self) -> np.ndarray:
-        """‖p − p_ref‖ (K, N) [m]."""
-        return np.linalg.norm(self.positions - self.references, axis=-1)
+        """‖p − p_ref‖ (K, N) [m] (needs the series)."""
+        return self.result.errors
 
     @property
     def e_pos(self) -> float:
         """Mean position error τ/(N T) Σ_i Σ_k ‖p^i − p^i_ref‖ [m]."""
-        return float(self.errors.mean())
+        return self.result.e_pos
 
     @property
     def e_max(self) -> float:
         """Largest position error [m]."""
-        return float(self.errors.max())
+        return self.result.e_max
 
     @property
-    def yaw_error_max(self) -> float:
-        """Largest |ψ − ψ_ref| [rad]."""
+    def yaw_error_max(self) -> float | None:
+        """Largest |ψ − ψ_ref| [rad], or None when the run kept no series."""
         out, ref = self.result.outputs, self.result.references
-        assert out is not None and ref is not None
+        if out is None or ref is None:
+            return None
         return float(np.abs(out[..., 3] - ref[..., 3]).max())
 
     def summary(self) -> dict[str, Any]:
-        """The generic summary with position-only errors, and the scenario."""
+        """The generic summary (position-only errors), yaw, and the scenario."""
         out = self.result.summary()
         out.update(
-            e_pos=self.e_pos, e_max=self.e_max, yaw_error_max=self.yaw_error_max,
-            e_pos_per_vehicle=self.errors.mean(axis=0).tolist(), system="quadrotor3d",
+            yaw_error_max=self.yaw_error_max, system="quadrotor3d",
             scenario=self.scenario.to_dict(),
         )  # fmt: skip
         return out
 
 
 def simulate3d(
-    sc: Scenario3D, *, progress: Callable[[int, int], None] | None = None
+    sc: Scenario3D,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    record: bool | None = None,
 ) -> Crossing3DResult:
-    """Run one closed loop of ``sc`` (deterministic), keeping every series."""
-    plant = plant_network3d(sc)
-    res = run_simulation(
-        plant, controller3d(sc), initial_state3d(sc, plant), reference3d(sc),
-        t1=sc.steps * sc.dt, dt=sc.dt, channels=channels3d(plant), progress=progress,
-        record=True,
-    )  # fmt: skip
-    return Crossing3DResult(sc, replace(res, meta={**res.meta, "controller": sc.controller}))
+    """Run one closed loop of ``sc`` (deterministic).
+
+    Up to ``ALL_PAIRS_MAX`` vehicles it keeps every series and the thrust and downwash
+    channels; above, only the loop's reductions (``record=True`` keeps the series anyway).
+    Neighbour lists are sized along the reference and regrown after an overflow, as the
+    planar ``simulate`` does (``result.meta["reruns"]``).
+    """
+    small = sc.vehicles <= ALL_PAIRS_MAX
+    keep = small if record is None else bool(record)
+
+    def run(caps: Capacities) -> SimulationResult:
+        plant = plant_network3d(sc, caps)
+        return run_simulation(
+            plant, controller3d(sc, caps), initial_state3d(sc, plant), reference3d(sc),
+            t1=sc.steps * sc.dt, dt=sc.dt, channels=channels3d(plant) if small else None,
+            progress=progress, record=True if keep else None, tracked=(0, 1, 2),
+        )  # fmt: skip
+
+    caps = size_capacities3d(sc) if sc.reach() is not None or not small else Capacities()
+    res, reruns = run_growing(run, caps, fixed=False)
+    meta = {**res.meta, "controller": sc.controller, "reruns": reruns}
+    return Crossing3DResult(sc, replace(res, meta=meta))
 
 
 def table3d(

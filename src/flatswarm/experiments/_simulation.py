@@ -51,11 +51,11 @@ def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
             return jnp.stack([p, vel, zero, zero], axis=1), zero
 
         return ref
-    who = jnp.asarray([c[0] for c in sc.climbs])
+    who = np.asarray([c[0] for c in sc.climbs])  # numpy: the reference may be built under jit
     rise = jnp.asarray([c[1] for c in sc.climbs])
     t0 = jnp.asarray([c[2] for c in sc.climbs])
     t1 = jnp.asarray([c[3] for c in sc.climbs])
-    onto = jnp.asarray(np.arange(n)[:, None] == np.asarray(who)[None, :], float)  # (N, climbs)
+    onto = jnp.asarray(np.arange(n)[:, None] == who[None, :], float)  # (N, climbs)
 
     def position(t: Array) -> Array:
         x = sign * (v * T / 2 - v * t) + offset
@@ -113,12 +113,27 @@ def size_capacities(sc: Scenario) -> Capacities:
     if sc.capacity is not None:
         fixed = (sc.capacity, max(sc.capacity, 8), None)
         return Capacities(fixed, fixed, skin)
-    ref = reference(sc)
-    ts = jnp.linspace(0.0, sc.duration, SIZING_SAMPLES)
-    Ys = jax.jit(jax.vmap(lambda t: ref(t)[0][:, 0]))(ts)
-    found = {}
     big = Capacities((64, 64, None), (64, 64, None), skin)
-    for key, cpl in (("plant", _plant_coupling(sc, big)), ("model", _model(sc, big))):
+    found = measure_capacities(
+        reference(sc), sc.duration, sc.vehicles,
+        {"plant": _plant_coupling(sc, big), "model": _model(sc, big)},
+    )  # fmt: skip
+    return Capacities(found["plant"], found["model"], skin)
+
+
+def measure_capacities(
+    ref: Callable[[Array], tuple[Array, Array]],
+    duration: float,
+    n: int,
+    couplings: dict[str, Coupling | None],
+) -> dict[str, tuple[int, int, int | None]]:
+    """(K, M, E) of each coupling's neighbour list from the neighbours seen along the
+    reference at ``SIZING_SAMPLES`` instants, plus ``CAPACITY_MARGIN`` (the default
+    :class:`Capacities` for a coupling without a list)."""
+    ts = jnp.linspace(0.0, duration, SIZING_SAMPLES)
+    Ys = jax.jit(jax.vmap(lambda t: ref(t)[0][:, 0]))(ts)
+    found: dict[str, tuple[int, int, int | None]] = {}
+    for key, cpl in couplings.items():
         cells = None if cpl is None else cpl.neighbours
         if cells is None:
             found[key] = Capacities().plant
@@ -135,11 +150,32 @@ def size_capacities(sc: Scenario) -> Capacities:
                     max(need[0], int(jnp.max(nb.counts))), max(need[1], int(nb.occupancy)),
                     max(need[2], int(jnp.sum(nb.counts))),
                 )  # fmt: skip
-            if need[1] <= M or M >= sc.vehicles:
+            if need[1] <= M or M >= n:
                 break
-            M = min(4 * need[1], sc.vehicles)
+            M = min(4 * need[1], n)
         found[key] = _grow(need)
-    return Capacities(found["plant"], found["model"], skin)
+    return found
+
+
+def run_growing(run: Callable[[Capacities], Any], caps: Capacities, fixed: bool) -> tuple[Any, int]:
+    """``run(caps)``, redone with the capacities a neighbour-list overflow asked for (at most
+    ``MAX_RERUNS`` times; the skin doubled if a list went stale); ``fixed``: raise at once.
+    Returns the result and the number of reruns."""
+    reruns = 0
+    while True:
+        try:
+            return run(caps), reruns
+        except CapacityError as exc:
+            if fixed or reruns >= MAX_RERUNS:
+                raise
+            grown = {k: _grow(v[:3]) for k, v in exc.needed.items()}
+            stale = any(v[3] for v in exc.needed.values())
+            caps = Capacities(
+                plant=grown.get("plant", caps.plant),
+                model=grown.get("model", caps.model),
+                skin=2.0 * caps.skin if stale else caps.skin,
+            )
+            reruns += 1
 
 
 def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coupling:
@@ -374,32 +410,19 @@ def simulate(
             downwash channel costs one more coupling evaluation per step).
         shard: as :func:`flatswarm.simulate` (default: over all devices when there are several).
     """
-    caps = size_capacities(sc)
     with_channels = sc.vehicles <= ALL_PAIRS_MAX if channels_on is None else channels_on
-    reruns = 0
-    while True:
+
+    def run(caps: Capacities) -> SimulationResult:
         plant = plant_network(sc, caps)
-        try:
-            res = run_simulation(
-                plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
-                t1=sc.steps * sc.dt, dt=sc.dt,
-                channels=channels(sc, plant) if with_channels else None,
-                progress=progress, record=record, shard=shard,
-            )  # fmt: skip
-        except CapacityError as exc:
-            if sc.capacity is not None or reruns >= MAX_RERUNS:
-                raise
-            grown = {k: _grow(v[:3]) for k, v in exc.needed.items()}
-            stale = any(v[3] for v in exc.needed.values())
-            caps = Capacities(
-                plant=grown.get("plant", caps.plant),
-                model=grown.get("model", caps.model),
-                skin=2.0 * caps.skin if stale else caps.skin,
-            )
-            reruns += 1
-            continue
-        meta = {"reruns": reruns}
-        return CrossingResult(sc, replace(res, meta={**res.meta, **meta}))
+        return run_simulation(
+            plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
+            t1=sc.steps * sc.dt, dt=sc.dt,
+            channels=channels(sc, plant) if with_channels else None,
+            progress=progress, record=record, shard=shard,
+        )  # fmt: skip
+
+    res, reruns = run_growing(run, size_capacities(sc), sc.capacity is not None)
+    return CrossingResult(sc, replace(res, meta={**res.meta, "reruns": reruns}))
 
 
 def simulate_cutoffs(sc: Scenario, cutoffs: list[tuple[float, float]]) -> list[CrossingResult]:

@@ -10,7 +10,12 @@ from ._downwash import (
     force_formula,
     torque_formula,
 )
-from ._downwash3d import downwash3d_coupling, downwash3d_force, downwash3d_force_on_axis
+from ._downwash3d import (
+    downwash3d_coupling,
+    downwash3d_force,
+    downwash3d_force_on_axis,
+    downwash3d_tail_bound,
+)
 from ._quadrotor import (
     VEHICLE_FIELDS,
     QuadrotorParams,
@@ -38,6 +43,7 @@ __all__ = [
     "downwash3d_coupling",
     "downwash3d_force",
     "downwash3d_force_on_axis",
+    "downwash3d_tail_bound",
     "downwash_coupling",
     "downwash_force",
     "downwash_tail_bound",
