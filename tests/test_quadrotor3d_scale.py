@@ -47,14 +47,15 @@ def test_cell_list_boxes_only_its_axes() -> None:
     bad axes tuple is named."""
     Y = np.asarray(_swarm(120)[:, 0])
     box = dict(lower=(-1.0, -1.0, 0.0), upper=(1.0, 1.0, 2.0), capacity=64, cell_capacity=64)
-    on3 = CellList(**box, axes=(0, 1, 2))(Y)
-    plain = CellList(**box)(Y[:, :3])
+    boxed = jax.jit(CellList(**box, axes=(0, 1, 2)))
+    on3 = boxed(Y)
+    plain = jax.jit(CellList(**box))(Y[:, :3])
     assert np.array_equal(np.asarray(on3.counts), np.asarray(plain.counts))
     assert np.array_equal(np.asarray(on3.idx), np.asarray(plain.idx))
     assert int(np.asarray(on3.counts).sum()) > 20  # the box holds pairs: the test can fail
     Y2 = Y.copy()
     Y2[:, 3] += 1e3  # a yaw wound far round changes nothing
-    assert np.array_equal(np.asarray(CellList(**box, axes=(0, 1, 2))(Y2).idx), np.asarray(on3.idx))
+    assert np.array_equal(np.asarray(boxed(Y2).idx), np.asarray(on3.idx))
     with pytest.raises(FlatswarmError, match="axes must be 3 distinct"):
         CellList(**box, axes=(0, 1, 1))
     with pytest.raises(FlatswarmError, match="boxes coordinates"):
@@ -72,12 +73,19 @@ def test_neighbour_sums_equal_the_all_pairs_sum(mode: str) -> None:
     kw = {"reach": REACH} if mode == "exact" else {"cutoff": (1.0, 2.5)}
     full = downwash3d_coupling(P3, mode=mode, **kw)
     lst = downwash3d_coupling(P3, mode=mode, capacity=64, cell_capacity=64, **kw)
-    nb = lst.neighbours(X[:, 0])  # type: ignore[misc]
+    nb = jax.jit(lst.neighbours)(X[:, 0])  # type: ignore[arg-type]
     assert int(jnp.max(nb.counts)) <= 64 and int(nb.occupancy) <= 64
-    a = np.asarray(full.eval(X, P, all_others(n)))
-    b = np.asarray(lst.eval(X, P, nb))
+    a = np.asarray(jax.jit(full.eval)(X, P, all_others(n)))
+    b = np.asarray(jax.jit(lst.eval)(X, P, nb))
     assert np.abs(a).max() > 1e-2  # vehicles do push each other here
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-14)
+    # the singular set is found on the lists too: 1 just below 0, 3 just above 2, in the footprint
+    Xs = X.at[1, 0, :3].set(X[0, 0, :3] + jnp.array([0.1, 0.0, -5e-4]))
+    Xs = Xs.at[3, 0, :3].set(X[2, 0, :3] + jnp.array([0.0, -0.2, 5e-4]))
+    ok_all = np.asarray(jax.jit(full.in_domain)(Xs, P, all_others(n)))
+    nbs = jax.jit(lst.neighbours)(Xs[:, 0])  # type: ignore[arg-type]
+    ok_lst = np.asarray(jax.jit(lst.in_domain)(Xs, P, nbs))
+    assert not ok_all[:4].all() and np.array_equal(ok_lst, ok_all)
 
 
 def test_truncated_force_is_the_full_one_inside_and_bounded_outside() -> None:
@@ -179,6 +187,12 @@ def test_bad_scale_options_are_named() -> None:
     ):
         with pytest.raises(FlatswarmError, match=words):
             Scenario3D(**{field: value})
+    with pytest.raises(FlatswarmError, match="over all N² pairs, at most 512 vehicles"):
+        Scenario3D(vehicles=600, per_layer=20, plant_reach="all")
+    with pytest.raises(FlatswarmError, match="reach must be two numbers"):
+        downwash3d_coupling(P3, reach=(2.0,))  # type: ignore[arg-type]
+    with pytest.raises(FlatswarmError, match="axes must be 3 distinct"):
+        CellList((0.0,) * 3, (1.0,) * 3, axes=(0, True, 2))
 
 
 def test_crossing_above_the_all_pairs_size_runs_on_lists() -> None:
@@ -189,8 +203,9 @@ def test_crossing_above_the_all_pairs_size_runs_on_lists() -> None:
     r = simulate3d(sc)
     s = r.summary()
     nb = s["neighbours"]
-    assert "reach=2.75x4.75" in nb["plant"]["coupling"] and nb["model"]["capacity"] >= 1
+    assert "reach=2.75x4.75" in nb["plant"]["coupling"]
     assert nb["plant"]["most_neighbours"] <= nb["plant"]["capacity"]
+    assert 1 <= nb["model"]["most_neighbours"] <= nb["model"]["capacity"]
     assert s["reruns"] == 0 and r.e_pos < 1e-5 and r.yaw_error_max is not None
 
 
@@ -217,3 +232,33 @@ def test_cli_bad_plant_reach(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "--system", "quadrotor3d", "--plant-reach", "0.1", "3"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "plant_reach" in err
+
+
+def test_tracked_error_in_the_loop_equals_the_series() -> None:
+    """``tracked`` slices the error inside the compiled loop exactly as from the series: a
+    chain whose second coordinate starts 1 off reports only the first's error; bad indices are
+    named."""
+    from flatswarm.systems import integrator_chain
+
+    net = fs.Network(integrator_chain(2, 2), n=3)
+    ctl = fs.FlatnessController(net)
+
+    def ref(t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        y = jnp.stack([jnp.sin(t) * jnp.ones(3), jnp.zeros(3)], axis=-1)
+        dy = jnp.stack([jnp.cos(t) * jnp.ones(3), jnp.zeros(3)], axis=-1)
+        return jnp.stack([y, dy], axis=1), jnp.stack([-jnp.sin(t) * jnp.ones(3), jnp.zeros(3)], -1)
+
+    x0 = jnp.zeros((3, 2, 2)).at[:, 0, 1].set(1.0).at[:, 1, 0].set(0.5)
+    kw = dict(t1=1.0, dt=0.01, tracked=(0,))
+    full = fs.simulate(net, ctl, x0, ref, t1=1.0, dt=0.01, record=True)
+    kept = fs.simulate(net, ctl, x0, ref, record=True, **kw)  # type: ignore[arg-type]
+    lean = fs.simulate(net, ctl, x0, ref, record=fs.Record(series=False), **kw)  # type: ignore[arg-type]
+    assert not lean.has_series and kept.tracked == (0,)
+    by_hand = np.abs(kept.outputs[..., 0] - kept.references[..., 0])  # type: ignore[index]
+    np.testing.assert_allclose(kept.errors, by_hand, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(lean.e_pos_per_vehicle, kept.e_pos_per_vehicle, rtol=1e-12)
+    assert abs(lean.e_max - kept.e_max) <= 1e-15
+    assert full.e_pos > 10 * kept.e_pos  # the untracked coordinate's 1 m offset is left out
+    for bad in ((0, 2), (1, 1), 3, (True,)):
+        with pytest.raises(FlatswarmError, match="tracked must be distinct coordinate indices"):
+            fs.simulate(net, ctl, x0, ref, t1=1.0, dt=0.01, tracked=bad)  # type: ignore[arg-type]

@@ -397,6 +397,9 @@ def test_fly_through_a_router_matches_simulate() -> None:
     assert np.max(np.abs(res.states - simulate(sc, record=True).states)) <= 1e-9
 
 
+# slow: its three processes, beside another fly test on the second worker, starve that test's
+# real-time garbage sender on a 2-core machine (seen once in make test)
+@pytest.mark.slow
 def test_fly_altitude_order_through_an_overtake() -> None:
     """``fly`` with the state's order: the lower vehicle climbs past the other (1.4 m aside),
     each vehicle's members follow the state, and the run equals ``simulate``'s through the

@@ -67,12 +67,14 @@ class CellList:
     """Neighbour search for a coupling that acts only inside a box of the separation.
 
     Subsystem j is a candidate of i iff ``lower − skin < y^j − y^i < upper + skin`` in every
-    coordinate (y = x_1, the flat output, e.g. position).
+    boxed coordinate (y = x_1, the flat output, e.g. position; all of its m coordinates, or the
+    ``axes`` given).
 
     Args:
-        lower, upper: corners of the box [units of y], one value per coordinate of y
-            (m values); ``lower < upper``. Downwash on i comes from vehicles above it within the
-            plant's reach: ``lower = (−R_x, 0)``, ``upper = (R_x, R_y)``.
+        lower, upper: corners of the box [units of y], one value per boxed coordinate (m
+            values, or one per entry of ``axes``); ``lower < upper``. Downwash on i comes
+            from vehicles above it within the plant's reach: ``lower = (−R_x, 0)``,
+            ``upper = (R_x, R_y)``.
         capacity: K, most candidates kept per subsystem.
         cell_capacity: M, most subsystems read from one run of cells (a row of the cells along
             the first coordinate that the box reaches).
@@ -117,11 +119,17 @@ class CellList:
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 <= s < math.inf:
             raise FlatswarmError(f"CellList: skin must be a finite number >= 0, got {s!r}")
         if self.axes is not None:
-            ax = tuple(self.axes)
+            try:
+                ax = tuple(self.axes)
+            except TypeError:
+                ax = ()
             if (
                 len(ax) != len(lo)
                 or len(set(ax)) != len(ax)
-                or not all(isinstance(a, (int, np.integer)) and a >= 0 for a in ax)
+                or not all(
+                    isinstance(a, (int, np.integer)) and not isinstance(a, bool) and a >= 0
+                    for a in ax
+                )
             ):
                 raise FlatswarmError(
                     f"CellList: axes must be {len(lo)} distinct coordinate indices >= 0 (one per "
@@ -136,7 +144,7 @@ class CellList:
 
     @property
     def dim(self) -> int:
-        """m, the number of coordinates of y."""
+        """The number of boxed coordinates (m, or ``len(axes)``)."""
         return len(self.lower)
 
     @property

@@ -93,7 +93,10 @@ def tracked_axes(tracked: Sequence[int] | None, m: int) -> tuple[int, ...] | Non
     """``tracked`` checked against y's m coordinates (None: all)."""
     if tracked is None:
         return None
-    ax = tuple(tracked)
+    try:
+        ax = tuple(tracked)
+    except TypeError:
+        ax = ()
     if (
         not ax
         or len(set(ax)) != len(ax)

@@ -21,6 +21,7 @@ from .._errors import FlatswarmError
 from .._neighbours import all_others
 from .._network import Network
 from .._result import SimulationResult
+from .._simulator import Record
 from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import FlatnessController, LQRWeights, ModelBased
@@ -44,6 +45,9 @@ MAX_VEHICLES3D = 10**5
 #: N > ``ALL_PAIRS_MAX``: full force within (2.25, 4.25) m, tapered to zero at the reach (the
 #: planar default); at most 0.0022 N dropped per pair at hover (downwash3d_tail_bound).
 DEFAULT_REACH3D = (2.75, 4.75)
+#: Most vehicles whose plant may sum the 3D downwash over all N² pairs (``plant_reach = "all"``):
+#: each pair is a quadrature, and all pairs at N = 512 hold about 1 GiB of intermediates.
+ALL_PAIRS_MAX3D = 512
 #: Most steps of a 3D run.
 MAX_STEPS3D = 10**6
 
@@ -187,6 +191,12 @@ class Scenario3D:
         if isinstance(n, bool) or not isinstance(n, int) or not lo <= n <= hi:
             raise FlatswarmError(
                 f"scenario field 'nodes' must be an integer in [{lo}, {hi}], got {quote(n)}"
+            )
+        if self.reach() is None and self.vehicles > ALL_PAIRS_MAX3D:
+            raise FlatswarmError(
+                f"scenario field 'plant_reach' = \"all\" sums the 3D downwash over all N² pairs, "
+                f"at most {ALL_PAIRS_MAX3D} vehicles (got {self.vehicles}); give a reach "
+                '[R_h, R_z] or "auto"'
             )
         if not isinstance(self.ordering, str) or self.ordering not in ("index", "altitude"):
             raise FlatswarmError(
@@ -412,17 +422,27 @@ class Crossing3DResult:
     @property
     def errors(self) -> np.ndarray:
         """‖p − p_ref‖ (K, N) [m] (needs the series)."""
-        return self.result.errors
+        return np.linalg.norm(self.positions - self.references, axis=-1)
 
     @property
     def e_pos(self) -> float:
-        """Mean position error τ/(N T) Σ_i Σ_k ‖p^i − p^i_ref‖ [m]."""
-        return self.result.e_pos
+        """Mean position error τ/(N T) Σ_i Σ_k ‖p^i − p^i_ref‖ [m] (from the series, or the
+        loop's sums of a run that tracked the position, ``tracked=(0, 1, 2)``)."""
+        if self.result.has_series:
+            return float(self.errors.mean())
+        return self._tracked().e_pos
 
     @property
     def e_max(self) -> float:
         """Largest position error [m]."""
-        return self.result.e_max
+        if self.result.has_series:
+            return float(self.errors.max())
+        return self._tracked().e_max
+
+    def _tracked(self) -> SimulationResult:
+        if self.result.tracked != (0, 1, 2):
+            raise ValueError("this run kept no series and did not track the position alone")
+        return self.result
 
     @property
     def yaw_error_max(self) -> float | None:
@@ -436,7 +456,8 @@ class Crossing3DResult:
         """The generic summary (position-only errors), yaw, and the scenario."""
         out = self.result.summary()
         out.update(
-            yaw_error_max=self.yaw_error_max, system="quadrotor3d",
+            e_pos=self.e_pos, e_max=self.e_max, yaw_error_max=self.yaw_error_max,
+            system="quadrotor3d",
             scenario=self.scenario.to_dict(),
         )  # fmt: skip
         return out
@@ -450,20 +471,21 @@ def simulate3d(
 ) -> Crossing3DResult:
     """Run one closed loop of ``sc`` (deterministic).
 
-    Up to ``ALL_PAIRS_MAX`` vehicles it keeps every series and the thrust and downwash
-    channels; above, only the loop's reductions (``record=True`` keeps the series anyway).
+    ``record``: None (default) keeps the series when they fit ``SERIES_AUTO_BYTES`` (256 MiB)
+    and the loop's reductions always; True keeps them whatever their size, False only the
+    reductions. The thrust and downwash channels are recorded up to ``ALL_PAIRS_MAX`` vehicles.
     Neighbour lists are sized along the reference and regrown after an overflow, as the
     planar ``simulate`` does (``result.meta["reruns"]``).
     """
     small = sc.vehicles <= ALL_PAIRS_MAX
-    keep = small if record is None else bool(record)
+    rec: Record | bool | None = Record(series=False) if record is False else record
 
     def run(caps: Capacities) -> SimulationResult:
         plant = plant_network3d(sc, caps)
         return run_simulation(
             plant, controller3d(sc, caps), initial_state3d(sc, plant), reference3d(sc),
             t1=sc.steps * sc.dt, dt=sc.dt, channels=channels3d(plant) if small else None,
-            progress=progress, record=True if keep else None, tracked=(0, 1, 2),
+            progress=progress, record=rec, tracked=(0, 1, 2),
         )  # fmt: skip
 
     caps = size_capacities3d(sc) if sc.reach() is not None or not small else Capacities()
@@ -486,7 +508,11 @@ def table3d(
             "e_max": r.e_max,
             "yaw_error_max": r.yaw_error_max,
             "mean_comm_set": r.result.mean_comm_set,
-            "max_downwash": float(-r.downwash.min()),
+            "max_downwash": (
+                -r.result.channel_range["downwash"][0]
+                if "downwash" in r.result.channel_range
+                else None
+            ),
             "wall_s": dict(r.result.timing),
         }
     return out

@@ -20,6 +20,7 @@ import numpy as np
 from jax.experimental.jet import jet
 
 from .._coupling import Coupling
+from .._errors import FlatswarmError
 from .._neighbours import CapacityError, all_others
 from .._network import Network
 from .._result import SimulationResult
@@ -29,7 +30,7 @@ from .._types import Array
 from ..control import AccelerometerObserver, FlatnessController, LQRWeights, ModelBased
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
 from ..systems._downwash import taper_step
-from ._scenario import ALL_PAIRS_MAX, Scenario
+from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 
 def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
@@ -150,6 +151,12 @@ def measure_capacities(
                     max(need[0], int(jnp.max(nb.counts))), max(need[1], int(nb.occupancy)),
                     max(need[2], int(jnp.sum(nb.counts))),
                 )  # fmt: skip
+            if max(need[:2]) > MAX_CAPACITY:
+                raise FlatswarmError(
+                    f"{key} neighbour list: a vehicle would have {max(need[:2])} candidates "
+                    f"inside its coupling's box (most {MAX_CAPACITY}): the reach or cut-off is too "
+                    "large for this density of vehicles"
+                )
             if need[1] <= M or M >= n:
                 break
             M = min(4 * need[1], n)

@@ -109,6 +109,21 @@ FOOTPRINT_MARGIN = 0.5
 TAPER = 0.5
 
 
+def reach_pair(reach: Any, low: tuple[float, float]) -> tuple[float, float]:
+    """A reach (R_1, R_2) [m] checked: two finite numbers above ``low`` (half a vehicle plus
+    the taper, and the taper), or a one-line :class:`FlatswarmError`."""
+    try:
+        a, b = (float(v) for v in reach)
+    except (TypeError, ValueError):
+        raise FlatswarmError(f"downwash reach must be two numbers, got {reach!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b) and a > low[0] and b > low[1]):
+        raise FlatswarmError(
+            f"downwash reach must exceed (L/2 + taper, taper) = ({low[0]:g}, {low[1]:g}) m, "
+            f"got {tuple(reach)}"
+        )
+    return a, b
+
+
 def taper_step(z: Array) -> Array:
     """1 for z ≤ 0, 0 for z ≥ 1, and C⁴ in between: 1 − (126z⁵ − 420z⁶ + 540z⁷ − 315z⁸ + 70z⁹).
 
@@ -139,9 +154,7 @@ def downwash_tail_bound(
     """
     p = params if params is not None else load_quadrotor_params()
     T = p.mass * p.gravity if thrust is None else float(thrust)
-    rx, ry = float(reach[0]) - taper, float(reach[1]) - taper
-    if rx <= p.L / 2 or ry <= 0:
-        raise FlatswarmError(f"downwash reach must exceed (L/2, 0) = ({p.L / 2:g}, 0), got {reach}")
+    rx, ry = (v - taper for v in reach_pair(reach, (p.L / 2 + taper, taper)))
     scale = p.C3 * p.L**3 * T
     return scale * max(1.0 / ry**2, 1.0 / (2.0 * math.e * p.C2 * (rx - p.L / 2) ** 2))
 
@@ -203,12 +216,7 @@ def downwash_coupling(
     # Left as given (float or traced array) so a sweep can vmap over the cut-off.
     cx, cy = cutoff[0], cutoff[1]
     if reach is not None:
-        rx, ry = float(reach[0]), float(reach[1])
-        if not (rx > TAPER + p.L / 2 and ry > TAPER):
-            raise FlatswarmError(
-                f"downwash reach must exceed (L/2 + taper, taper) = ({p.L / 2 + TAPER:g}, "
-                f"{TAPER:g}) m, got {tuple(reach)}"
-            )
+        rx, ry = reach_pair(reach, (TAPER + p.L / 2, TAPER))
     g = p.gravity
     kappa = math.sqrt(math.log(1.0 / ORDER_NEGLIGIBLE) / (2.0 * p.C2))
 

@@ -51,7 +51,7 @@ from .._coupling import Coupling
 from .._errors import FlatswarmError
 from .._neighbours import CellList
 from .._types import Array
-from ._downwash import TAPER, taper_step
+from ._downwash import TAPER, reach_pair, taper_step
 from ._quadrotor3d import Quadrotor3DParams, load_quadrotor3d_params
 
 Mode = Literal["exact", "approximate"]
@@ -160,10 +160,8 @@ def downwash3d_tail_bound(
     """
     p = params if params is not None else load_quadrotor3d_params()
     T = p.mass * p.gravity if thrust is None else float(thrust)
-    rh, rz = float(reach[0]) - taper, float(reach[1]) - taper
     a = p.L / 2
-    if rh <= a or rz <= 0:
-        raise FlatswarmError(f"downwash reach must exceed (L/2, 0) = ({a:g}, 0), got {reach}")
+    rh, rz = (v - taper for v in reach_pair(reach, (a + taper, taper)))
     scale = p.C3 * p.L**2 * T * math.pi * a**2
     return scale * max(1.0 / rz**2, 1.0 / (2.0 * math.e * p.C2 * (rh - a) ** 2))
 
@@ -231,12 +229,7 @@ def downwash3d_coupling(
     if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)) or not lo <= nodes <= hi:
         raise FlatswarmError(f"downwash nodes must be an integer in [{lo}, {hi}], got {nodes!r}")
     if reach is not None:
-        qh, qz = float(reach[0]), float(reach[1])
-        if not (qh > TAPER + p.L / 2 and qz > TAPER):
-            raise FlatswarmError(
-                f"downwash reach must exceed (L/2 + taper, taper) = ({p.L / 2 + TAPER:g}, "
-                f"{TAPER:g}) m, got {tuple(reach)}"
-            )
+        qh, qz = reach_pair(reach, (TAPER + p.L / 2, TAPER))
         # the horizontal taper runs in ρ_h² from (R_h − taper)² to R_h²
         h_in, h_band = (qh - TAPER) ** 2, qh**2 - (qh - TAPER) ** 2
     g = p.gravity
