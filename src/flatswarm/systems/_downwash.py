@@ -124,6 +124,28 @@ def reach_pair(reach: Any, low: tuple[float, float]) -> tuple[float, float]:
     return a, b
 
 
+def list_support(
+    approx: bool, cutoff: Any, reach: tuple[float, float] | None, names: str
+) -> tuple[float, float]:
+    """The two extents of a downwash neighbour list's box: the approximate model's cut-off
+    (within the reach, if any), or the exact model's reach, which it must have (``names``:
+    how the reach's two numbers are called in the message)."""
+    if approx:
+        try:
+            a, b = float(cutoff[0]), float(cutoff[1])
+        except TypeError:
+            raise FlatswarmError(
+                "a neighbour list needs a concrete cut-off (not a traced one)"
+            ) from None
+        return (a, b) if reach is None else (min(a, reach[0]), min(b, reach[1]))
+    if reach is None:
+        raise FlatswarmError(
+            f"exact downwash has no finite range: give reach={names} to truncate it before "
+            "asking for a neighbour list (capacity=)"
+        )
+    return reach
+
+
 def taper_step(z: Array) -> Array:
     """1 for z ≤ 0, 0 for z ≥ 1, and C⁴ in between: 1 − (126z⁵ − 420z⁶ + 540z⁷ − 315z⁸ + 70z⁹).
 
@@ -278,22 +300,7 @@ def downwash_coupling(
 
     cells = None
     if capacity is not None:
-        if approx:
-            try:
-                bx, by = float(cx), float(cy)
-            except TypeError:
-                raise FlatswarmError(
-                    "a neighbour list needs a concrete cut-off (not a traced one)"
-                ) from None
-            if reach is not None:
-                bx, by = min(bx, rx), min(by, ry)
-        elif reach is None:
-            raise FlatswarmError(
-                "exact downwash has no finite range: give reach=(R_x, R_y) to truncate it before "
-                "asking for a neighbour list (capacity=)"
-            )
-        else:
-            bx, by = rx, ry
+        bx, by = list_support(approx, cutoff, None if reach is None else (rx, ry), "(R_x, R_y)")
         foot = p.L * (0.5 + FOOTPRINT_MARGIN) * 2.0  # sizes may differ per vehicle: margin
         cells = CellList(
             lower=(-max(bx, foot), -2.0 * min_gap), upper=(max(bx, foot), by),

@@ -51,7 +51,7 @@ from .._coupling import Coupling
 from .._errors import FlatswarmError
 from .._neighbours import CellList
 from .._types import Array
-from ._downwash import TAPER, reach_pair, taper_step
+from ._downwash import TAPER, list_support, reach_pair, taper_step
 from ._quadrotor3d import Quadrotor3DParams, load_quadrotor3d_params
 
 Mode = Literal["exact", "approximate"]
@@ -294,22 +294,7 @@ def downwash3d_coupling(
 
     cells = None
     if capacity is not None:
-        if approx:
-            try:
-                bh, bz = float(rh), float(rz)
-            except TypeError:
-                raise FlatswarmError(
-                    "a neighbour list needs a concrete cut-off (not a traced one)"
-                ) from None
-            if reach is not None:
-                bh, bz = min(bh, qh), min(bz, qz)
-        elif reach is None:
-            raise FlatswarmError(
-                "exact downwash has no finite range: give reach=(R_h, R_z) to truncate it before "
-                "asking for a neighbour list (capacity=)"
-            )
-        else:
-            bh, bz = qh, qz
+        bh, bz = list_support(approx, cutoff, None if reach is None else (qh, qz), "(R_h, R_z)")
         foot = p.L * (0.5 + FOOTPRINT_MARGIN) * 2.0  # sizes may differ per vehicle: margin
         b = max(bh, foot)
         # A box over the positions alone: yaw, y's fourth coordinate, is unbounded.
