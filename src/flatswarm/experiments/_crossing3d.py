@@ -25,15 +25,15 @@ from .._simulator import Record
 from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import FlatnessController, LQRWeights, ModelBased
-from ..systems._downwash import TAPER
 from ..systems._downwash3d import NODES, NODES_RANGE, downwash3d_coupling
 from ..systems._quadrotor3d import load_quadrotor3d_params, quadrotor3d, vehicle3d_params
 from ._scenario import (
     ALL_PAIRS_MAX,
-    CONTROLLERS,
     ControllerKind,
     OrderingKind,
     _read_toml,
+    controller_field,
+    plant_reach_field,
     quote,
 )
 from ._simulation import Capacities, measure_capacities, run_growing
@@ -64,7 +64,6 @@ _RANGES3D: dict[str, tuple[float, float, bool]] = {
     "stagger": (0.0, 1e3, False),
     "lqr_q": (1e-8, 1e8, False),
     "lqr_r": (1e-8, 1e8, False),
-    "plant_reach": (0.0, 1e4, True),
 }
 
 
@@ -147,18 +146,14 @@ class Scenario3D:
                 raise FlatswarmError(
                     f"scenario field '{name}' must be an integer in [1, {hi}], got {quote(v)}"
                 )
-        if not isinstance(self.controller, str) or self.controller not in CONTROLLERS:
-            raise FlatswarmError(
-                f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
-                f"got {quote(self.controller)}"
-            )
+        controller_field(self.controller)
         if not isinstance(self.cutoff, (tuple, list)) or len(self.cutoff) != 2:
             raise FlatswarmError(
                 f"scenario field 'cutoff' must be two numbers, got {quote(self.cutoff)}"
             )
         object.__setattr__(self, "cutoff", tuple(_num("cutoff", c) for c in self.cutoff))
         for name in _RANGES3D:
-            if name not in ("cutoff", "plant_reach"):
+            if name != "cutoff":
                 object.__setattr__(self, name, _num(name, getattr(self, name)))
         if self.dt > self.duration:
             raise FlatswarmError(
@@ -172,20 +167,7 @@ class Scenario3D:
                 f"scenario field 'dt' ({quote(self.dt)}) must divide 'duration' "
                 f"({quote(self.duration)}) into at most {MAX_STEPS3D} whole steps"
             )
-        reach = self.plant_reach
-        if isinstance(reach, (tuple, list)) and len(reach) == 2:
-            rr = tuple(_num("plant_reach", v) for v in reach)
-            if not (rr[0] > TAPER + 0.15 and rr[1] > TAPER):
-                raise FlatswarmError(
-                    f"scenario field 'plant_reach': [R_h, R_z] must exceed [{TAPER + 0.15:g}, "
-                    f"{TAPER:g}] m (half a vehicle plus the {TAPER:g} m taper), got {quote(reach)}"
-                )
-            object.__setattr__(self, "plant_reach", rr)
-        elif not (isinstance(reach, str) and reach in ("auto", "all")):
-            raise FlatswarmError(
-                'scenario field \'plant_reach\' must be "auto", "all" or two numbers [R_h, R_z], '
-                f"got {quote(reach)}"
-            )
+        object.__setattr__(self, "plant_reach", plant_reach_field(self.plant_reach, "[R_h, R_z]"))
         lo, hi = NODES_RANGE
         n = self.nodes
         if isinstance(n, bool) or not isinstance(n, int) or not lo <= n <= hi:

@@ -111,6 +111,34 @@ def _range_text(lo: float, hi: float, lo_open: bool) -> str:
     return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{']' if math.isfinite(hi) else ')'}"
 
 
+def plant_reach_field(reach: Any, names: str) -> str | tuple[float, float]:
+    """A scenario's ``plant_reach`` checked: "auto", "all", or two numbers (``names``, e.g.
+    "[R_x, R_y]") above half a vehicle plus the taper (0.65 m) and the taper (0.5 m)."""
+    if isinstance(reach, str) and reach in ("auto", "all"):
+        return reach
+    if isinstance(reach, (tuple, list)) and len(reach) == 2:
+        a, b = (_number("plant_reach", v) for v in reach)
+        if a <= 0.65 or b <= 0.5:
+            raise FlatswarmError(
+                f"scenario field 'plant_reach': {names} must exceed [0.65, 0.5] m (half a "
+                f"vehicle plus the 0.5 m taper), got {quote(reach)}"
+            )
+        return (a, b)
+    raise FlatswarmError(
+        f'scenario field \'plant_reach\' must be "auto", "all" or two numbers {names}, '
+        f"got {quote(reach)}"
+    )
+
+
+def controller_field(controller: Any) -> None:
+    """A scenario's ``controller`` checked: one of ``CONTROLLERS``."""
+    if not isinstance(controller, str) or controller not in CONTROLLERS:
+        raise FlatswarmError(
+            f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
+            f"got {quote(controller)}"
+        )
+
+
 def _number(name: str, v: Any) -> float:
     """``v`` as a finite float inside the field's range, else a :class:`FlatswarmError`."""
     lo, hi, lo_open = _RANGES[name]
@@ -237,31 +265,8 @@ class Scenario:
                 f"scenario field 'capacity' must be an integer in [1, {MAX_CAPACITY}] (or absent "
                 f"for automatic), got {quote(k)}"
             )
-        reach = self.plant_reach
-        if isinstance(reach, str):
-            if reach not in ("auto", "all"):
-                raise FlatswarmError(
-                    'scenario field \'plant_reach\' must be "auto", "all" or two numbers '
-                    f"[R_x, R_y], got {quote(reach)}"
-                )
-        elif isinstance(reach, (tuple, list)) and len(reach) == 2:
-            rr = tuple(_number("plant_reach", v) for v in reach)
-            if rr[0] <= 0.65 or rr[1] <= 0.5:
-                raise FlatswarmError(
-                    f"scenario field 'plant_reach': [R_x, R_y] must exceed [0.65, 0.5] m (half a "
-                    f"vehicle plus the 0.5 m taper), got {quote(reach)}"
-                )
-            object.__setattr__(self, "plant_reach", rr)
-        else:
-            raise FlatswarmError(
-                'scenario field \'plant_reach\' must be "auto", "all" or two numbers '
-                f"[R_x, R_y], got {quote(reach)}"
-            )
-        if not isinstance(self.controller, str) or self.controller not in CONTROLLERS:
-            raise FlatswarmError(
-                f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
-                f"got {quote(self.controller)}"
-            )
+        object.__setattr__(self, "plant_reach", plant_reach_field(self.plant_reach, "[R_x, R_y]"))
+        controller_field(self.controller)
         if not isinstance(self.measurement, str) or self.measurement not in MEASUREMENTS:
             raise FlatswarmError(
                 f"scenario field 'measurement' must be one of {', '.join(MEASUREMENTS)}, "
