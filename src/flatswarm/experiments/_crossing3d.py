@@ -35,6 +35,7 @@ from ._scenario import (
     controller_field,
     plant_reach_field,
     quote,
+    resolve_reach,
 )
 from ._simulation import Capacities, measure_capacities, run_growing
 
@@ -210,12 +211,7 @@ class Scenario3D:
 
     def reach(self) -> tuple[float, float] | None:
         """The plant's downwash reach (R_h, R_z) [m], or None for all pairs."""
-        if self.plant_reach == "all":
-            return None
-        if self.plant_reach == "auto":
-            return None if self.vehicles <= ALL_PAIRS_MAX else DEFAULT_REACH3D
-        assert isinstance(self.plant_reach, tuple)
-        return (float(self.plant_reach[0]), float(self.plant_reach[1]))
+        return resolve_reach(self.plant_reach, self.vehicles, DEFAULT_REACH3D)
 
     def with_(self, **changes: Any) -> Scenario3D:
         """A validated copy with some fields changed."""

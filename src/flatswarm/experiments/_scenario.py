@@ -130,6 +130,19 @@ def plant_reach_field(reach: Any, names: str) -> str | tuple[float, float]:
     )
 
 
+def resolve_reach(
+    plant_reach: str | tuple[float, float], n: int, default: tuple[float, float]
+) -> tuple[float, float] | None:
+    """A checked ``plant_reach`` as a reach, or None for all pairs ("all", and "auto" up to
+    ``ALL_PAIRS_MAX`` vehicles; "auto" above: ``default``)."""
+    if plant_reach == "all" or (plant_reach == "auto" and n <= ALL_PAIRS_MAX):
+        return None
+    if plant_reach == "auto":
+        return default
+    assert isinstance(plant_reach, tuple)
+    return (float(plant_reach[0]), float(plant_reach[1]))
+
+
 def controller_field(controller: Any) -> None:
     """A scenario's ``controller`` checked: one of ``CONTROLLERS``."""
     if not isinstance(controller, str) or controller not in CONTROLLERS:
@@ -423,12 +436,7 @@ class Scenario:
 
     def reach(self) -> tuple[float, float] | None:
         """The plant's downwash reach (R_x, R_y) [m], or None for all pairs."""
-        if self.plant_reach == "all":
-            return None
-        if self.plant_reach == "auto":
-            return None if self.vehicles <= ALL_PAIRS_MAX else DEFAULT_REACH
-        assert isinstance(self.plant_reach, tuple)
-        return (float(self.plant_reach[0]), float(self.plant_reach[1]))
+        return resolve_reach(self.plant_reach, self.vehicles, DEFAULT_REACH)
 
     @property
     def steps(self) -> int:

@@ -6,19 +6,16 @@ x_1 = p, x_2 = v, x_3 = (T, θ), x_4 = (Ṫ, ω), u = (T̈, τ). Parameters live
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass, fields, replace
-from importlib import resources
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from .._errors import FlatswarmError
 from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ._params import check_fields, load_params, per_vehicle_table
 
 
 @dataclass(frozen=True)
@@ -43,20 +40,7 @@ class QuadrotorParams:
     rho: float = 1.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, jax.core.Tracer):  # a traced value (a vmapped study): unchecked
-                continue
-            if isinstance(v, jax.Array) and v.shape == ():
-                v = float(v)  # a concrete jax scalar is checked like a float
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                raise FlatswarmError(f"parameter {f.name} must be a number, got {v!r}")
-            v = float(v)
-            if not (v == v and abs(v) != float("inf")):
-                raise FlatswarmError(f"parameter {f.name} must be finite, got {v}")
-            if v < 0 or (v == 0 and f.name != "rho"):  # ρ = 0 switches downwash off
-                raise FlatswarmError(f"parameter {f.name} must be positive, got {v}")
-            object.__setattr__(self, f.name, v)
+        check_fields(self)
 
     @property
     def C3(self) -> float:
@@ -70,20 +54,7 @@ class QuadrotorParams:
 
 def load_quadrotor_params(path: str | Path | None = None, **overrides: float) -> QuadrotorParams:
     """Read parameters from a TOML file (default: the packaged paper table)."""
-    if path is None:
-        text = (
-            resources.files("flatswarm.systems").joinpath("data/planar_quadrotor.toml").read_text()
-        )
-    else:
-        text = Path(path).read_text()
-    data = tomllib.loads(text)
-    flat = {**data.get("vehicle", {}), **data.get("downwash", {})}
-    flat.update(overrides)
-    known = {f.name for f in fields(QuadrotorParams)}
-    unknown = sorted(set(flat) - known)
-    if unknown:
-        raise FlatswarmError(f"unknown quadrotor parameter(s): {', '.join(unknown)}")
-    return QuadrotorParams(**flat)
+    return load_params(QuadrotorParams, "planar_quadrotor.toml", path, overrides, "quadrotor")
 
 
 def vehicle_params(
@@ -97,30 +68,7 @@ def vehicle_params(
         per_vehicle: arrays (n,) overriding some of them, e.g. ``mass=[1.0, 1.2, 0.9]``.
     """
     p = params if params is not None else load_quadrotor_params()
-    unknown = sorted(set(per_vehicle) - set(VEHICLE_FIELDS))
-    if unknown:
-        raise FlatswarmError(
-            f"unknown per-vehicle parameter(s): {', '.join(unknown)}; "
-            f"known: {', '.join(VEHICLE_FIELDS)}"
-        )
-    out: dict[str, Any] = {}
-    for name in VEHICLE_FIELDS:
-        if name in per_vehicle:
-            arr = np.asarray(per_vehicle[name], dtype=np.float64)
-            if n is not None and arr.shape != (n,):
-                raise FlatswarmError(
-                    f"per-vehicle parameter {name} must have shape ({n},), got {arr.shape}"
-                )
-            if not np.all(np.isfinite(arr)) or not np.all(arr > 0):
-                bad = int(np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))[0])
-                raise FlatswarmError(
-                    f"per-vehicle parameter {name} must be positive and finite (vehicle {bad})"
-                )
-            out[name] = arr
-        else:
-            v = float(getattr(p, name))
-            out[name] = np.float64(v) if n is None else np.full((n,), v)
-    return out
+    return per_vehicle_table(p, VEHICLE_FIELDS, n, per_vehicle)
 
 
 #: Parameters that may differ between vehicles (the rest, g and the downwash constants, are shared).

@@ -27,19 +27,16 @@ inverse. Parameters live in ``data/quadrotor3d.toml``.
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass, fields, replace
-from importlib import resources
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from .._errors import FlatswarmError
 from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ._params import check_fields, load_params, per_vehicle_table
 
 #: Parameters that may differ between vehicles (gravity and the downwash constants are shared).
 VEHICLE3D_FIELDS = ("mass", "Jx", "Jy", "Jz", "L")
@@ -72,20 +69,7 @@ class Quadrotor3DParams:
     rho: float = 1.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, jax.core.Tracer):
-                continue
-            if isinstance(v, jax.Array) and v.shape == ():
-                v = float(v)
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                raise FlatswarmError(f"parameter {f.name} must be a number, got {v!r}")
-            v = float(v)
-            if not (v == v and abs(v) != float("inf")):
-                raise FlatswarmError(f"parameter {f.name} must be finite, got {v}")
-            if v < 0 or (v == 0 and f.name != "rho"):
-                raise FlatswarmError(f"parameter {f.name} must be positive, got {v}")
-            object.__setattr__(self, f.name, v)
+        check_fields(self)
 
     @property
     def C3(self) -> float:
@@ -105,19 +89,7 @@ def load_quadrotor3d_params(
     Raises:
         FlatswarmError: an unknown key, or a value out of range (named).
     """
-    if path is None:
-        res = resources.files("flatswarm.systems").joinpath("data/quadrotor3d.toml")
-        text = res.read_text()
-    else:
-        text = Path(path).read_text()
-    data = tomllib.loads(text)
-    flat = {**data.get("vehicle", {}), **data.get("downwash", {})}
-    flat.update(overrides)
-    known = {f.name for f in fields(Quadrotor3DParams)}
-    unknown = sorted(set(flat) - known)
-    if unknown:
-        raise FlatswarmError(f"unknown 3D quadrotor parameter(s): {', '.join(unknown)}")
-    return Quadrotor3DParams(**flat)
+    return load_params(Quadrotor3DParams, "quadrotor3d.toml", path, overrides, "3D quadrotor")
 
 
 def vehicle3d_params(
@@ -131,31 +103,7 @@ def vehicle3d_params(
         per_vehicle: arrays (n,) overriding some of them, e.g. ``mass=[1.0, 1.2]``.
     """
     p = params if params is not None else load_quadrotor3d_params()
-    unknown = sorted(set(per_vehicle) - set(VEHICLE3D_FIELDS))
-    if unknown:
-        raise FlatswarmError(
-            f"unknown per-vehicle parameter(s): {', '.join(unknown)}; "
-            f"known: {', '.join(VEHICLE3D_FIELDS)}"
-        )
-    out: dict[str, Any] = {}
-    for name in VEHICLE3D_FIELDS:
-        if name in per_vehicle:
-            arr = np.asarray(per_vehicle[name], dtype=np.float64)
-            if n is not None and arr.shape != (n,):
-                raise FlatswarmError(
-                    f"per-vehicle parameter {name} must have shape ({n},), got {arr.shape}"
-                )
-            ok = np.isfinite(arr) & (arr > 0)
-            if not np.all(ok):
-                bad = int(np.flatnonzero(~ok.reshape(-1))[0])
-                raise FlatswarmError(
-                    f"per-vehicle parameter {name} must be positive and finite (vehicle {bad})"
-                )
-            out[name] = arr
-        else:
-            v = float(getattr(p, name))
-            out[name] = np.float64(v) if n is None else np.full((n,), v)
-    return out
+    return per_vehicle_table(p, VEHICLE3D_FIELDS, n, per_vehicle)
 
 
 def thrust_direction(phi: Array, theta: Array, psi: Array) -> Array:
