@@ -102,6 +102,17 @@ def _plan(r: int, reads: Mapping[int, Iterable[int]], structure: str) -> list[tu
     return plan
 
 
+def one_hop(coupling: Any, r: int) -> bool:
+    """Whether Ψ^i reads only agent i and its one-hop in-neighbours under ``coupling`` (a
+    :class:`~flatswarm.Coupling` or None), read off its declared or inferred structure: true for
+    no coupling, strong couplings and cut-off models; false when some order is computed top-down
+    (Ψ^i then needs i's ancestors, Corollary 1)."""
+    if coupling is None:
+        return True
+    plan = _plan(r, coupling.read_map(r), coupling.structure)
+    return all(set(st) <= {1} for st in plan)
+
+
 def set_sizes(
     idx: Any,
     edges: Any,

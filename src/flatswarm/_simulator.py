@@ -22,16 +22,18 @@ from ._flatmap import build_flat_outputs
 from ._neighbours import CapacityError, Neighbours, cache_init, cache_update, mark_stale
 from ._network import Network
 from ._result import SimulationResult
+from ._setup import (
+    Channel,
+    Reference,
+    Setup,
+    check_reference,
+    step_count,
+    tracked_axes,
+)
 from ._types import Array, JointInput, JointState
-from .control import AbstractController, Observation, ReferenceValue
+from .control import AbstractController, Observation
 
 Field = Callable[[JointState, JointInput], JointState]
-#: reference(t) -> (Z_ref (N, r, m), V_ref (N, m)), a pure jax function of the time t [s].
-Reference = Callable[[Array], ReferenceValue]
-#: A named channel: channel(X (N, r, m), U (N, m)) -> (N,) recorded after each step.
-Channel = Callable[[JointState, JointInput], Array]
-#: Largest number of steps one run may take (a guard against a duration or dt typed wrong).
-MAX_STEPS = 10_000_000
 #: Largest recorded series, in bytes, before simulate refuses the run.
 MAX_RECORD_BYTES = 8 * 2**30
 
@@ -89,50 +91,14 @@ def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointStat
     return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def tracked_axes(tracked: Sequence[int] | None, m: int) -> tuple[int, ...] | None:
-    """``tracked`` checked against y's m coordinates (None: all)."""
-    if tracked is None:
-        return None
-    try:
-        ax = tuple(tracked)
-    except TypeError:
-        ax = ()
-    if (
-        not ax
-        or len(set(ax)) != len(ax)
-        or not all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in ax)
-        or not all(0 <= a < m for a in ax)
-    ):
-        raise FlatswarmError(
-            f"tracked must be distinct coordinate indices of y in [0, {m}), got {tracked!r}"
-        )
-    return tuple(int(a) for a in ax)
-
-
-def step_count(t1: float, dt: float) -> int:
-    """t1/dt as an integer, or a :class:`FlatswarmError` naming the fields."""
-    for name, v in (("t1", t1), ("dt", dt)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise FlatswarmError(f"{name} must be a positive finite number, got {v!r}")
-    steps = round(t1 / dt)
-    if steps < 1 or abs(steps * dt - t1) > 1e-9 * t1:
-        raise FlatswarmError(
-            f"dt = {dt:g} s must divide t1 = {t1:g} s into a whole number of steps "
-            f"(t1/dt = {t1 / dt:.6g}); e_pos averages over t1"
-        )
-    if steps > MAX_STEPS:
-        raise FlatswarmError(f"t1/dt = {steps} steps exceeds the limit of {MAX_STEPS}")
-    return steps
-
-
 def simulate(
-    plant: Network,
-    controller: AbstractController,
-    x0: JointState,
-    reference: Reference,
+    plant: Network | Setup,
+    controller: AbstractController | None = None,
+    x0: JointState | None = None,
+    reference: Reference | None = None,
     *,
-    t1: float,
-    dt: float,
+    t1: float | None = None,
+    dt: float | None = None,
     record: Record | bool | None = None,
     channels: Mapping[str, Channel] | None = None,
     progress: Callable[[int, int], None] | None = None,
@@ -141,8 +107,12 @@ def simulate(
 ) -> SimulationResult:
     """Run ``controller`` on ``plant`` from x0 for t1 seconds at control period dt.
 
+    ``simulate(setup)`` runs a :class:`~flatswarm.Setup` (its channels and tracked coordinates
+    included); ``simulate(plant, controller, x0, reference, t1=..., dt=...)`` is the same run
+    spelled out.
+
     Args:
-        plant: the true network (its coupling and per-subsystem parameters).
+        plant: the true network (its coupling and per-subsystem parameters), or a Setup.
         controller: any :class:`~flatswarm.control.AbstractController`.
         x0: initial state (N, r, m).
         reference: ``reference(t) -> (Z_ref (N, r, m), V_ref (N, m))``, pure jax.
@@ -170,6 +140,20 @@ def simulate(
             acyclic order (named: agent and time).
         NonFiniteError: the run diverged (named: agent and time).
     """
+    if isinstance(plant, Setup):
+        if controller is not None or x0 is not None or reference is not None:
+            raise FlatswarmError("simulate(setup) takes no controller, x0 or reference")
+        if t1 is not None or dt is not None:
+            raise FlatswarmError("simulate(setup): t1 and dt are the Setup's (Setup.with_)")
+        st = plant
+        plant, controller, x0, reference = st.plant, st.controller, st.x0, st.reference
+        t1, dt = st.t1, st.dt
+        channels = st.channels if channels is None else channels
+        tracked = st.tracked if tracked is None else tracked
+    elif controller is None or x0 is None or reference is None or t1 is None or dt is None:
+        raise FlatswarmError(
+            "simulate needs a Setup, or plant, controller, x0, reference, t1= and dt="
+        )
     if isinstance(record, bool):
         rec = Record(series=True) if record else Record(states=False, comm=False)
     elif record is None or isinstance(record, Record):
@@ -201,24 +185,7 @@ def simulate(
             f"the controller's model has state shape (N, r, m) = {model.state_shape}, but the "
             f"plant has {plant.state_shape}"
         )
-    try:
-        ref_shapes = jax.eval_shape(reference, jnp.asarray(0.0))
-    except jax.errors.TracerArrayConversionError:
-        raise ShapeError(
-            "reference(t) must be a pure jax function of t (it converted a traced value to "
-            "numpy; use jax.numpy)"
-        ) from None
-    got = jax.tree_util.tree_map(lambda a: tuple(a.shape), ref_shapes)
-    if (
-        not isinstance(ref_shapes, (tuple, list))
-        or len(ref_shapes) != 2
-        or ref_shapes[0].shape != (N, r, m)
-        or ref_shapes[1].shape != (N, m)
-    ):
-        raise ShapeError(
-            f"reference(t) must return (Z_ref (N, r, m), V_ref (N, m)) = ({(N, r, m)}, {(N, m)}),"
-            f" got {got}"
-        )
+    check_reference(reference, N, r, m)
     q = controller.truth_orders
     if q > r:
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
@@ -356,6 +323,54 @@ def finish(
     )
 
 
+PlantStep = Callable[..., JointState]
+
+
+def plant_step(plant: Network, dt: float) -> PlantStep:
+    """The plant's step, shared by :func:`simulate` and the runtime's world:
+    ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
+
+    ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
+    searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
+    coupling vanishes and their state is frozen), as when a vehicle dies in flight.
+    """
+    _, _, field_p = plant.maps()
+    P, cpl = plant.params, plant.coupling
+    fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
+
+    def step(
+        X: JointState, U: JointInput, nb: Neighbours | None = None, alive: Array | None = None
+    ) -> JointState:
+        if alive is not None:
+            Xn = rk4_step(lambda Y, W: field_p(Y, W, P, alive, nb), X, U, dt)
+            return jnp.where(alive[:, None, None], Xn, X)
+
+        def field(Y: Array, W: Array) -> Array:
+            if nb is None or cpl is None:
+                return field_p(Y, W, P, None, nb)
+            # Not under jet: the coupling may be summed block by block (cache-sized).
+            return fbar(Y, W, P) + cpl.blocked_delta(Y, nb, P)
+
+        return rk4_step(field, X, U, dt)
+
+    return step
+
+
+def plant_checks(plant: Network) -> Callable[..., tuple[Array, Array, Array]]:
+    """``checks(X, U, nb=None) -> (finite, domain, region)``, each (N,) bool, after a step:
+    the state and input finite, inside the coupling's domain, inside the subsystem's region.
+    Domain and region are reported True where the state is not finite (that check names it)."""
+    P, cpl, sub = plant.params, plant.coupling, plant.subsystem
+    region = jax.vmap(sub.in_region, in_axes=(0, 0, None if P is None else 0))
+
+    def checks(X: JointState, U: JointInput, nb: Neighbours | None = None) -> Any:
+        ok = jnp.all(jnp.isfinite(X), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
+        dom = cpl.in_domain(X, P, nb) if cpl is not None and cpl.has_domain else ok | True
+        return ok, dom | ~ok, region(X, U, P) | ~ok
+
+    return checks
+
+
 @dataclass
 class _Loop:
     init: Callable[[Array], Any]
@@ -382,14 +397,12 @@ def _compose(
     tracked: tuple[int, ...] | None = None,
 ) -> _Loop:
     """The loop, composed once from the options: no branch on them runs inside the scan."""
-    _, _, field_p = plant.maps()
     P = plant.params
     sensors = build_flat_outputs(plant.subsystem, plant.coupling, q) if q else None
     cpl = plant.coupling
     cells = None if cpl is None else cpl.neighbours
-    sub = plant.subsystem
-    region = jax.vmap(sub.in_region, in_axes=(0, 0, None if P is None else 0))
-    fbar = jax.vmap(sub.vector_field, in_axes=(0, 0, None if P is None else 0))
+    step_plant = plant_step(plant, dt)
+    check_plant = plant_checks(plant)
     N = plant.n
     series = bool(rec.series)
     model_cells = _model_cells(controller)
@@ -438,13 +451,7 @@ def _compose(
         obs = observe(X, nb)
         U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
 
-        def field(Y: Array, W: Array) -> Array:
-            if nb is None or cpl is None:
-                return field_p(Y, W, P, None, nb)
-            # Not under jet: the coupling may be summed block by block (cache-sized).
-            return fbar(Y, W, P) + cpl.blocked_delta(Y, nb, P)
-
-        Xn = rk4_step(field, X, U, dt)
+        Xn = step_plant(X, U, nb)
         if pc is not None:
             assert cells is not None
             pc = mark_stale(cells, pc, Xn[:, 0])
@@ -452,13 +459,12 @@ def _compose(
         gap = Xn[:, 0] - y_ref
         err = jnp.linalg.norm(gap if tracked is None else gap[:, jnp.asarray(tracked)], axis=-1)
         comm = info.get("comm", jnp.zeros(N, jnp.int32))
-        ok = jnp.all(jnp.isfinite(Xn), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
-        dom = cpl.in_domain(Xn, P, nb) if cpl is not None and cpl.has_domain else ok | True
+        ok, dom, reg = check_plant(Xn, U, nb)
         valid = info.get("valid", ok | True)
         fail = acc["fail"]
-        fail = first(fail, 0, k, ~dom & ok)
+        fail = first(fail, 0, k, ~dom)
         fail = first(fail, 1, k, ~ok)
-        fail = first(fail, 2, k, ~region(Xn, U, P) & ok)
+        fail = first(fail, 2, k, ~reg)
         fail = first(fail, 3, k, ~valid)
         lists = jnp.asarray(False)
         if pc is not None:

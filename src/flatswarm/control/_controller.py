@@ -151,8 +151,7 @@ class FlatnessController(AbstractController):
                     "per_agent=True needs a pairwise coupling (Coupling(pair=...)), so that a "
                     f"vehicle can sum the effects of its own neighbours; '{cpl.name}' is dense"
                 )
-            plan = _graph._plan(self.model.r, cpl.read_map(self.model.r), cpl.structure)
-            if cpl.neighbours is not None and not all(set(st) <= {1} for st in plan):
+            if cpl.neighbours is not None and not _graph.one_hop(cpl, self.model.r):
                 raise StructureError(
                     f"per_agent=True with neighbour lists needs one-hop communication sets, but "
                     f"{cpl.name} ({cpl.structure}, reads={dict(cpl.reads or {})}) needs more; "
@@ -245,8 +244,7 @@ class FlatnessController(AbstractController):
         if cpl is None:
             return own, jnp.ones((N, 1), bool)
         struct = cpl.structure_of(X, nb)
-        plan = _graph._plan(self.model.r, cpl.read_map(self.model.r), cpl.structure)
-        if all(set(st) <= {1} for st in plan):
+        if _graph.one_hop(cpl, self.model.r):
             edges = cpl.edges(X, struct, P)
         else:
             edges = struct.mask

@@ -16,6 +16,7 @@ from ._overtake import OVERTAKE, format_overtake, overtake_figures, run_overtake
 from ._reproduce import PAPER_TABLE, acceptance, reproduce
 from ._robustness import format_robustness, plot_robustness, run_robustness
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
+from ._setups import crossing_setup, scenario_of, scenario_setup
 from ._simulation import (
     CrossingResult,
     channels,
@@ -43,6 +44,7 @@ __all__ = [
     "channels",
     "compare",
     "controller",
+    "crossing_setup",
     "format_compare",
     "format_gains",
     "format_overtake",
@@ -60,6 +62,8 @@ __all__ = [
     "run_gains",
     "run_overtake",
     "run_robustness",
+    "scenario_of",
+    "scenario_setup",
     "simulate",
     "simulate3d",
     "simulate_cutoffs",
