@@ -27,8 +27,9 @@ pytest: $(STAMP)
 
 test: lint typecheck pytest
 
-test-all: $(STAMP)
-	$(BIN)/pytest -q
+# The complete suite (what CI runs): lint, the type check, and every test, the slow ones too.
+test-all: lint typecheck $(STAMP)
+	$(BIN)/pytest -q -n 2
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_flatmap.py

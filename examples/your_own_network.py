@@ -10,6 +10,10 @@ so the coupling enters the *position* equation and reads the velocity of vehicle
   leader's true one (strongly lower-triangular, Def. 2: reads positions only);
 * Nominal: no wake at all.
 
+``setup(model=...)`` is the run as a factory: what ``flatswarm simulate --setup
+examples/your_own_network.py:setup --set model=approximate`` runs, and what ``flatswarm fly`` flies
+with one process per vehicle (each process calls the factory itself).
+
 Run: ``.venv/bin/python examples/your_own_network.py [OUT_DIR]``.
 """
 
@@ -97,25 +101,35 @@ def reference(t: jax.Array) -> tuple[jax.Array, jax.Array]:
     return jnp.stack([p, v], axis=1), acc  # Z = (y, ẏ), V = ÿ
 
 
-def main(out_dir: str | None = None) -> dict[str, float]:
-    out = Path(out_dir or tempfile.mkdtemp(prefix="flatswarm_"))
+MODELS = ("exact", "approximate", "nominal")
+
+
+def setup(model: str = "exact", t1: float = 6.0, dt: float = 0.01) -> fs.Setup:
+    """The platoon under the true wake, tracked by the controller with coupling ``model``."""
+    if model not in MODELS:
+        raise fs.FlatswarmError(f"setup field 'model': expected one of {MODELS}, got {model!r}")
     plant = fs.Network(vehicle, n=N, coupling=exact, params=masses)
-    models = {
-        "exact": plant,
-        "approximate": fs.Network(vehicle, n=N, coupling=approximate, params=masses),
-        "nominal": fs.Network(vehicle, n=N, params=masses),
-    }
+    coupling = {"exact": exact, "approximate": approximate, "nominal": None}[model]
+    ctl_model = plant if model == "exact" else fs.Network(vehicle, n=N, coupling=coupling,
+                                                          params=masses)  # fmt: skip
     Z0, V0 = reference(jnp.asarray(0.0))
     x0, _ = plant.flat_to_state(Z0, V0)  # start on the reference, in the true wake
+    return fs.Setup(plant, fs.FlatnessController(ctl_model), x0, reference, t1=t1, dt=dt,
+                    name=f"platoon, {model}")  # fmt: skip
+
+
+def main(out_dir: str | None = None) -> dict[str, float]:
+    out = Path(out_dir or tempfile.mkdtemp(prefix="flatswarm_"))
     errors = {}
-    for name, model in models.items():
-        res = fs.simulate(plant, fs.FlatnessController(model), x0, reference, t1=6.0, dt=0.01)
+    for name in MODELS:
+        run = setup(name)
+        res = fs.simulate(run)
         errors[name] = res.e_pos
         print(f"{name:11s} e_pos = {res.e_pos:.2e} m, mean communication set "
               f"{res.mean_comm_set:.2f}")  # fmt: skip
         if name == "exact":
-            print(f"  information sets of Ψ at the start: "
-                  f"{[plant.information_set(i, 3, x0) for i in range(N)]}")  # fmt: skip
+            sets = [run.plant.information_set(i, 3, run.x0) for i in range(N)]
+            print(f"  information sets of Ψ at the start: {sets}")
     path = res.plot(out / "nominal.png", title=f"nominal: e_pos = {res.e_pos:.2g} m")
     print(f"plot of the nominal run: {path}")
     assert np.isfinite(list(errors.values())).all()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -151,12 +152,23 @@ def test_paper_point_numbers() -> None:
         assert _row(res, kind, PAPER_Q)["e_pos"] == pytest.approx(e, rel=1e-12, abs=0)
 
 
+#: Long enough for the NMPC's stiffness to pay. In TINY's 0.5 s it does not: the nominal model
+#: misreads the downwash-trimmed start thrust as surplus, stiffer weights cut it harder, and the
+#: drift a soft weight lets build (~t³) has no time to (e_pos 5.1e-5 at w_pos = 10, 0.8–1.2e-3
+#: above). From 1.5 s on (measured to 3 s) e_pos and e_max fall at every step, as at README N = 4.
+NMPC_SC = Scenario(vehicles=2, duration=1.5)
+
+
 @pytest.mark.slow
 def test_nmpc_weight_sweep_rows() -> None:
     """The nominal-model NMPC sweep reports one row per weight, its stiffness paying off."""
-    res = run_gains(TINY, [100.0], nmpc=True)
+    res = run_gains(NMPC_SC, [100.0], nmpc=True)
     rows = res["nmpc_rows"]
     assert [r["q"] for r in rows] == list(res["settings"]["nmpc_w_pos"])
-    ok = [r for r in rows if r["failed"] is None]
-    assert len(ok) >= 3 and all(r["solver_failures"] == 0 for r in ok[1:])
-    assert ok[-1]["e_pos"] < ok[0]["e_pos"]
+    assert res["settings"]["nmpc_w_pos"] == list(gains_mod.NMPC_W_POS)
+    assert all(r["failed"] is None for r in rows)
+    assert all(r["solver_failures"] == 0 for r in rows[1:])
+    # Measured: e_pos 5.4e-3, 2.4e-3, 2.1e-3, 1.2e-3, 8.3e-4 m; e_max 2.6e-2 → 3.3e-3 m.
+    e = [r["e_pos"] for r in rows]
+    assert all(a > b for a, b in pairwise(e)) and e[0] > 5 * e[-1]
+    assert all(a["e_max"] > b["e_max"] for a, b in pairwise(rows))

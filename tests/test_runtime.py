@@ -20,7 +20,7 @@ import pytest
 
 from flatswarm import FlatswarmError
 from flatswarm.cli import main
-from flatswarm.experiments import Scenario, simulate
+from flatswarm.experiments import Scenario, scenario_setup, simulate
 from flatswarm.runtime import (
     FlightError,
     FlightOptions,
@@ -138,8 +138,9 @@ def test_key_space() -> None:
         (["--kill", "1@0.5", "--kill", "1@0.7"], "killed twice"),
         (["--listen", "nowhere"], "argument --listen"),
         (["--run-id", "a/b"], "run id"),
-        (["--vehicles", "300"], "at most 256"),
-        (["--plant-reach", "3", "5"], "plant_reach"),
+        (["--vehicles", "300"], "300 vehicle processes"),
+        (["--set", "a=1"], "needs --setup"),
+        (["--setup", "examples/your_own_network.py:setup"], "excludes the scenario options"),
         (["--lockstep", "--rate", "100"], "exclude each other"),
         (["--seed", "-1"], "argument --seed"),
         (["--tick-timeout", "0"], "argument --tick-timeout"),
@@ -168,7 +169,7 @@ def test_options_validate() -> None:
     with pytest.raises(FlatswarmError, match="on-missing"):
         FlightOptions(on_missing="guess")
     with pytest.raises(FlatswarmError, match="vehicle 3"):
-        fly(Scenario(vehicles=3, duration=1.0), FlightOptions(kills=((3, 0.5),)))
+        fly(scenario_setup(Scenario(vehicles=3, duration=1.0)), FlightOptions(kills=((3, 0.5),)))
 
 
 # -- flights -------------------------------------------------------------------------------
@@ -243,7 +244,7 @@ def test_fly_n3_matches_simulate_and_survives_garbage() -> None:
     th = threading.Thread(target=_garbage, args=(endpoint, run, seen, stop), daemon=True)
     th.start()
     try:
-        res = fly(sc, FlightOptions(run_id=run, listen=endpoint))
+        res = fly(scenario_setup(sc), FlightOptions(run_id=run, listen=endpoint))
     finally:
         stop.set()
         th.join(30)
@@ -273,7 +274,7 @@ def test_fly_n3_matches_simulate_and_survives_garbage() -> None:
 def test_fly_n3_loss_and_kill() -> None:
     sc = Scenario(vehicles=3, controller="exact", duration=1.0)
     run, p = f"t{os.getpid()}k", 0.2
-    res = fly(sc, FlightOptions(run_id=run, loss=p, seed=5, kills=((2, 0.5),)))
+    res = fly(scenario_setup(sc), FlightOptions(run_id=run, loss=p, seed=5, kills=((2, 0.5),)))
     assert res.states.shape[0] == 100
     (dead,) = res.stats["dead"]
     assert dead["vehicle"] == 2 and dead["killed_at_s"] == 0.5
@@ -297,7 +298,7 @@ def test_fly_startup_failure_kills_everyone() -> None:
     run = f"t{os.getpid()}s"
     start = time.monotonic()
     with pytest.raises(FlightError, match=r"vehicle 1 exited with code 1 .*fail_at_start"):
-        fly(sc, FlightOptions(run_id=run, extra={"fail_at_start": [1]}))
+        fly(scenario_setup(sc), FlightOptions(run_id=run, extra={"fail_at_start": [1]}))
     assert time.monotonic() - start < 120
     assert _vehicles_of(run) == []
 
@@ -316,7 +317,7 @@ def test_fly_startup_failure_kills_everyone() -> None:
 )
 def test_fly_matches_simulate(controller: str, n: int, columns: int, measurement: str) -> None:
     sc = Scenario(vehicles=n, controller=controller, columns=columns, measurement=measurement)
-    res = fly(sc)
+    res = fly(scenario_setup(sc))
     ref = simulate(sc, record=True)
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert f"{res.e_pos:.6g}" == f"{ref.e_pos:.6g}"
@@ -327,7 +328,7 @@ def test_fly_matches_simulate(controller: str, n: int, columns: int, measurement
 def test_fly_ten_percent_loss_costs_at_most_twice(on_missing: str) -> None:
     sc = Scenario(vehicles=8, controller="approximate", columns=2)
     clean = simulate(sc).e_pos
-    res = fly(sc, FlightOptions(loss=0.1, on_missing=on_missing, seed=1))
+    res = fly(scenario_setup(sc), FlightOptions(loss=0.1, on_missing=on_missing, seed=1))
     zv, ev = res.stats["messages"]["zv"], res.stats["events"]
     assert 0.07 < zv["dropped"] / (zv["dropped"] + zv["received"]) < 0.13
     assert res.e_pos <= 2 * clean
@@ -342,7 +343,7 @@ def test_fly_ten_percent_loss_costs_at_most_twice(on_missing: str) -> None:
 @pytest.mark.slow
 def test_fly_delay_in_lockstep_changes_nothing_but_time() -> None:
     sc = Scenario(vehicles=4, controller="exact", duration=1.0)
-    res = fly(sc, FlightOptions(delay_ms=5.0))
+    res = fly(scenario_setup(sc), FlightOptions(delay_ms=5.0))
     ref = simulate(sc, record=True)
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert res.stats["tick_latency_ms"]["p50"] >= 5.0
@@ -351,7 +352,7 @@ def test_fly_delay_in_lockstep_changes_nothing_but_time() -> None:
 @pytest.mark.slow
 def test_fly_delay_past_the_deadline_is_late_in_real_time() -> None:
     sc = Scenario(vehicles=3, controller="exact", duration=1.0)
-    res = fly(sc, FlightOptions(rate=50.0, delay_ms=30.0))
+    res = fly(scenario_setup(sc), FlightOptions(rate=50.0, delay_ms=30.0))
     zv = res.stats["messages"]["zv"]
     assert zv["late"] > 0 and res.stats["events"]["held"] > 0
 
@@ -392,7 +393,7 @@ def test_launcher_killed_leaves_no_orphans() -> None:
 @pytest.mark.slow
 def test_fly_through_a_router_matches_simulate() -> None:
     sc = Scenario(vehicles=5, controller="approximate", duration=1.0)
-    res = fly(sc, FlightOptions(router=True))
+    res = fly(scenario_setup(sc), FlightOptions(router=True))
     assert res.stats["zenoh"]["mode"] == "router" and res.stats["lockstep_complete"] is True
     assert np.max(np.abs(res.states - simulate(sc, record=True).states)) <= 1e-9
 
@@ -407,10 +408,46 @@ def test_fly_altitude_order_through_an_overtake() -> None:
     from flatswarm.experiments._overtake import OVERTAKE
 
     sc = OVERTAKE.with_(duration=6.0, climbs=((1, 2.0, 0.5, 2.5),))
-    res = fly(sc)
+    res = fly(scenario_setup(sc))
     ref = simulate(sc, record=True)
     assert res.states.shape == ref.states.shape == (600, 2, 4, 2)
     z = res.states[:, :, 0, 1]
     assert z[0, 0] > z[0, 1] and z[-1, 1] > z[-1, 0]  # the order did swap
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert res.e_pos <= 1e-3 and res.stats["lockstep_complete"] is True
+
+
+# -- any Setup: 3D quadrotors and a user's network -----------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["exact", "approximate"])
+def test_fly_3d_matches_simulate(controller: str) -> None:
+    from flatswarm.experiments import Scenario3D, simulate3d
+
+    sc = Scenario3D(vehicles=4, controller=controller, duration=1.0)
+    res = fly(scenario_setup(sc))
+    ref = simulate3d(sc, record=True).result
+    assert res.states.shape == ref.states.shape == (100, 4, 4, 4)
+    assert np.max(np.abs(res.states - ref.states)) <= 1e-9
+    assert res.e_pos == pytest.approx(ref.e_pos, rel=1e-9)  # position error, tracked (0, 1, 2)
+
+
+@pytest.mark.slow
+def test_user_factory_simulate_and_fly_give_one_e_pos(capsys: pytest.CaptureFixture[str]) -> None:
+    """``simulate --setup`` and ``fly --setup`` of the example's factory: the same e_pos."""
+    src = ["--setup", "examples/your_own_network.py:setup", "--set", "model=exact",
+           "--set", "t1=2.0", "--json"]  # fmt: skip
+    assert main(["simulate", *src]) == 0
+    sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["fly", *src, "--quiet"]) == 0
+    flown = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert flown["e_pos"] == pytest.approx(sim["e_pos"], rel=1e-9)
+    assert flown["setup"]["digest"] == sim["setup"]["digest"]
+    assert flown["lockstep_complete"] is True
+
+
+def test_fly_refuses_a_setup_no_process_can_rebuild() -> None:
+    st = scenario_setup(Scenario(vehicles=3, duration=1.0))
+    with pytest.raises(FlatswarmError, match="made by a factory"):
+        fly(st.with_(source=None))
+    with pytest.raises(FlatswarmError, match="needs a flatswarm Setup"):
+        fly(Scenario(vehicles=3, duration=1.0))  # type: ignore[arg-type]

@@ -25,6 +25,7 @@ from ._graph import ancestors, information_sets, k_hop  # noqa: E402
 from ._neighbours import CapacityError, CellList, Neighbours  # noqa: E402
 from ._network import Network  # noqa: E402
 from ._result import SimulationResult  # noqa: E402
+from ._setup import Setup, SetupSource, load_setup, parse_set  # noqa: E402
 from ._simulator import Record, rollout, simulate  # noqa: E402
 from ._subsystem import PureFeedbackSystem  # noqa: E402
 from .control import (  # noqa: E402
@@ -54,6 +55,8 @@ __all__ = [
     "Observation",
     "PureFeedbackSystem",
     "Record",
+    "Setup",
+    "SetupSource",
     "ShapeError",
     "SimulationResult",
     "SingularityError",
@@ -62,9 +65,21 @@ __all__ = [
     "ancestors",
     "control",
     "dependency_pattern",
+    "fly",
     "information_sets",
     "k_hop",
+    "load_setup",
+    "parse_set",
     "rollout",
     "simulate",
     "systems",
 ]
+
+
+def __getattr__(name: str) -> object:
+    # fly lives in the runtime, which imports Zenoh: loaded on first use, not with the core.
+    if name == "fly":
+        from .runtime import fly
+
+        return fly
+    raise AttributeError(f"module 'flatswarm' has no attribute {name!r}")

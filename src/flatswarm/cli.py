@@ -407,8 +407,12 @@ def _simulate3d(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from ._cli_flight import setup_source, simulate_setup
     from .experiments import simulate
 
+    if args.setup or args.set:
+        setup_source(args)  # the options checked: --setup excludes the scenario's
+        return simulate_setup(args)
     if args.system == "quadrotor3d":
         return _simulate3d(args)
     sc = _scenario(args)
@@ -460,64 +464,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"e_pos = {res.e_pos:.6f} m, e_max = {res.e_max:.6f} m, "
             f"mean communication set = {res.mean_comm_set:.2f}"
         )
-    return 0
-
-
-#: The files ``fly --out`` writes.
-FLY_OUTPUTS = ("flight.json", "trajectories.npz")
-
-
-def _cmd_fly(args: argparse.Namespace) -> int:
-    from .runtime import FlightError, FlightOptions, fly, parse_kill
-
-    sc = _scenario(args)
-    if args.lockstep and args.rate is not None:
-        raise FlatswarmError("arguments --lockstep and --rate exclude each other")
-    opts = FlightOptions(
-        rate=args.rate, loss=args.loss, delay_ms=args.delay, on_missing=args.on_missing,
-        kills=tuple(parse_kill(k) for k in args.kill or ()), seed=args.seed,
-        listen=args.listen, router=True if args.router else None,
-        tick_timeout=args.tick_timeout, run_id=args.run_id,
-    )  # fmt: skip
-    opts.check_kills(sc.vehicles, sc.duration, sc.dt)
-    from .runtime._program import check_memory, check_scenario
-    from .runtime._transport import check_endpoint, check_run_id
-
-    check_scenario(sc)
-    check_memory(sc.vehicles, sc.steps)
-    if opts.listen is not None:
-        check_endpoint(opts.listen)
-    if opts.run_id is not None:
-        check_run_id(opts.run_id)
-    out = _output_folder(args.out, FLY_OUTPUTS) if args.out is not None else None
-    quiet = args.quiet
-    try:
-        res = fly(sc, opts, progress=None if quiet else _say)
-    except FlightError as exc:
-        if args.json:
-            _out(json.dumps({"error": str(exc), **(exc.summary or {})}))
-        _say(f"flatswarm: run failed: {exc}")
-        return 3
-    summary = res.summary()
-    if out is not None:
-        res.save(out)
-    if args.json:
-        _out(json.dumps(summary))
-    else:
-        lat = summary["tick_latency_ms"]
-        p99 = "n/a" if lat["p99"] is None else f"{lat['p99']:.2f} ms"
-        _out(
-            f"{sc.controller} controller, N={sc.vehicles}, {summary['mode']}: "
-            f"e_pos = {res.e_pos:.6f} m, {summary['ticks']} ticks at "
-            f"{summary['ticks_per_s']:.0f} ticks/s, p99 tick {p99}, "
-            f"{summary['bytes_per_vehicle_tick']:.0f} B per vehicle-tick, "
-            f"{summary['missed_deadlines']} missed deadlines, dead: "
-            + (", ".join(_dead_text(d) for d in summary["dead"]) or "none")
-        )
-    unplanned = summary["failed"]
-    if unplanned:
-        _say(f"flatswarm: run failed: vehicles {unplanned} died or exited unasked")
-        return 3
     return 0
 
 
@@ -672,7 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     rep.set_defaults(run=_cmd_reproduce)
 
-    sim = sub.add_parser("simulate", help="one closed-loop run of the crossing scenario")
+    sim = sub.add_parser("simulate", help="one closed-loop run: the crossing scenario or --setup")
     sim.add_argument("--vehicles", type=int, help="number of vehicles N (default 4)")
     sim.add_argument("--controller", choices=("exact", "approximate", "nominal"),
                      help="coupling model of the controller (default exact)")  # fmt: skip
@@ -704,70 +650,16 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", help="folder for result.json (and result.png with series)")
     sim.add_argument("--json", action="store_true", help="print one JSON object on the last line")
     sim.add_argument("--scenario", help="TOML file with the same fields (options override it)")
-    sim.add_argument("--system", choices=("planar", "quadrotor3d"), default="planar",
+    sim.add_argument("--system", choices=("planar", "quadrotor3d"),
                      help="planar quadrotors (default, the paper's) or 3D quadrotors")  # fmt: skip
+    from ._cli_flight import add_setup_options
+
+    add_setup_options(sim)
     sim.set_defaults(run=_cmd_simulate)
 
-    fl = sub.add_parser(
-        "fly", help="one process per vehicle over Zenoh: Algorithm 1 distributed for real"
-    )
-    for a in sim._actions:
-        if a.dest in ("help", "record", "out", "json", "system"):
-            continue
-        fl._add_action(a)
-    fl.add_argument(
-        "--lockstep", action="store_true", help="advance when every input has arrived (the default)"
-    )
-    fl.add_argument("--rate", type=_finite, metavar="HZ", help="real time at HZ ticks per second")
-    fl.add_argument(
-        "--loss",
-        type=_finite,
-        default=0.0,
-        metavar="P",
-        help="drop each received (z, v) message with probability P (seeded)",
-    )
-    fl.add_argument(
-        "--delay",
-        type=_finite,
-        default=0.0,
-        metavar="MS",
-        help="(z, v) messages arrive MS milliseconds late",
-    )
-    fl.add_argument(
-        "--kill",
-        action="append",
-        metavar="I@T",
-        help="SIGKILL vehicle I at simulated time T [s] (repeatable)",
-    )
-    fl.add_argument(
-        "--on-missing",
-        choices=("hold", "drop"),
-        default="hold",
-        help="a missing neighbour: its last (z, v), or left out (default hold)",
-    )
-    fl.add_argument("--seed", type=int, default=0, help="seed of the loss (default 0)")
-    fl.add_argument(
-        "--listen",
-        metavar="ENDPOINT",
-        help="launcher's Zenoh endpoint (default tcp/127.0.0.1:<free port>)",
-    )
-    fl.add_argument(
-        "--router",
-        action="store_true",
-        help="launcher as a Zenoh router (default above 16 vehicles)",
-    )
-    fl.add_argument(
-        "--tick-timeout",
-        type=_finite,
-        default=2.0,
-        metavar="S",
-        help="lockstep: most seconds a tick waits for its inputs (default 2)",
-    )
-    fl.add_argument("--run-id", help="the run's key segment (default: random)")
-    fl.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    fl.add_argument("--out", help="folder for flight.json and trajectories.npz")
-    fl.add_argument("--json", action="store_true", help="print one JSON object on the last line")
-    fl.set_defaults(run=_cmd_fly)
+    from ._cli_flight import add_commands
+
+    add_commands(sub, sim)
 
     cmp = sub.add_parser(
         "compare", help="flatness Nominal/Approximate/Exact against CasADi NMPC, side by side"

@@ -28,7 +28,7 @@ import numpy as np
 
 from .._errors import FlatswarmError
 from .._simulator import simulate as run_simulation
-from ..control import FlatnessController, Observation
+from ..control import AgentView, FlatnessController, Observation
 from . import _simulation as crossing
 from ._scenario import Scenario
 
@@ -99,24 +99,30 @@ def _step_cost(ctl: FlatnessController, sc: Scenario, states: np.ndarray, repeat
 
 
 def _call_cost(sc: Scenario, X: np.ndarray, t: float, calls: int) -> np.ndarray:
-    """ms of one vehicle's jitted calls from Python (``fly``'s :class:`Program`), at state X."""
-    from ..runtime._program import Program, member_capacity
+    """ms of one vehicle's jitted calls from Python at state X: Λ^i and v^i from its members'
+    states, then Ψ^i from their (z, v), as a vehicle's process calls them each tick."""
+    ctl = crossing.controller(sc)
+    ref = crossing.reference(sc)
+    ids, masks = (np.asarray(a) for a in ctl.members(jnp.asarray(X)))
+    m = ctl.model.m
 
-    prog = Program(sc, member_capacity(sc))
-    n, K = sc.vehicles, prog.K
-    view = prog.world_view(X, np.ones(n, bool))
-    ids, counts = view["ids"], view["counts"]
-    masks = np.arange(K)[None, :] < counts[:, None]
-    tt = np.float64(t)
-    zv = [prog.measure_model(np.int32(i), ids[i], masks[i], X[ids[i]], tt) for i in range(n)]
+    @jax.jit
+    def measure(i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> tuple[Any, Any]:
+        z = ctl.agent_flat_state(AgentView(i, ids, mask, xs, jnp.zeros((xs.shape[0], m))))
+        Zr, Vr = ref(t)
+        return z, ctl.agent_virtual_input(z, Zr[i], Vr[i])
+
+    control = jax.jit(ctl.agent_input)
+    n, tt = sc.vehicles, np.float64(t)
+    zv = [measure(np.int32(i), ids[i], masks[i], X[ids[i]], tt) for i in range(n)]
     Z = np.stack([np.asarray(z) for z, _ in zv])
     V = np.stack([np.asarray(v) for _, v in zv])
     per = []
     for _ in range(calls):
         for i in range(n):
             t0 = time.perf_counter()
-            z, v = prog.measure_model(np.int32(i), ids[i], masks[i], X[ids[i]], tt)
-            u = prog.control(np.int32(i), ids[i], masks[i], Z[ids[i]], V[ids[i]])
+            z, v = measure(np.int32(i), ids[i], masks[i], X[ids[i]], tt)
+            u = control(AgentView(jnp.int32(i), ids[i], masks[i], Z[ids[i]], V[ids[i]]))
             jax.block_until_ready((z, v, u))
             per.append(1e3 * (time.perf_counter() - t0))
     return np.asarray(per)

@@ -1,15 +1,20 @@
 """The per-vehicle runtime: Algorithm 1 with one OS process per vehicle, over Zenoh.
 
-``fly(scenario, FlightOptions(...))`` spawns a process per vehicle, each calling the core's
-per-agent functions (:class:`Program`), and runs the world (the plant) in the launcher. See the
-README's "Flying it" section for the key space, the message layouts and the faults.
+A flight is a :class:`~flatswarm.Setup` made by a factory (so that every process can rebuild
+it). ``run_world(setup, options)`` integrates the plant and waits for vehicles started anywhere
+(``flatswarm world`` / ``flatswarm vehicle``); ``fly(setup, options)`` is the one-host
+convenience that starts the vehicles as its children. Every process calls the core's per-agent
+functions (:class:`Program`). The runtime imports the core only: neither ``experiments`` nor
+``systems``.
 """
 
-from ._launcher import FlightError, FlightResult, fly
+from ._launcher import fly, vehicle_command
 from ._messages import Kind, Layouts, Rejected, decode, encode, run_hash
 from ._options import FlightOptions, parse_kill
-from ._program import MAX_VEHICLES, Program, member_capacity
-from ._transport import ROUTER_ABOVE, key
+from ._program import MAX_VEHICLES, Program, check_setup, member_capacity
+from ._transport import ROUTER_ABOVE, key, run_router
+from ._vehicle import run_vehicle
+from ._world import FlightError, FlightResult, run_world
 
 __all__ = [
     "MAX_VEHICLES",
@@ -21,6 +26,7 @@ __all__ = [
     "Layouts",
     "Program",
     "Rejected",
+    "check_setup",
     "decode",
     "encode",
     "fly",
@@ -28,4 +34,8 @@ __all__ = [
     "member_capacity",
     "parse_kill",
     "run_hash",
+    "run_router",
+    "run_vehicle",
+    "run_world",
+    "vehicle_command",
 ]

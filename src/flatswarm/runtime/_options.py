@@ -68,6 +68,8 @@ class FlightOptions:
             ``STARTUP_PER_VEHICLE_S``·N.
         run_id: the run's key segment (default: random).
         cache_dir: JAX persistent compilation cache (default ``default_cache_dir()``).
+        capacity: the most neighbours (itself excluded) a vehicle's model reads; None (default):
+            sized along the reference.
     """
 
     rate: float | None = None
@@ -82,6 +84,7 @@ class FlightOptions:
     startup_timeout: float | None = None
     run_id: str | None = None
     cache_dir: str | None = None
+    capacity: int | None = None
     extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -97,6 +100,9 @@ class FlightOptions:
                 f"argument --on-missing: must be one of {', '.join(ON_MISSING)}, "
                 f"got {self.on_missing!r}"
             )
+        c = self.capacity
+        if c is not None and (isinstance(c, bool) or not isinstance(c, int) or c < 0):
+            raise FlatswarmError(f"argument --capacity: must be an integer >= 0, got {c!r}")
         s = self.seed
         if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**32:
             raise FlatswarmError(f"argument --seed: must be an integer in [0, 2^32), got {s!r}")

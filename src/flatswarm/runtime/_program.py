@@ -1,4 +1,4 @@
-"""What every runtime process computes, built identically from the scenario in each of them.
+"""What every runtime process computes, built identically from the Setup in each of them.
 
 A vehicle's process calls three pure per-agent functions, each compiled once (the agent index
 is an argument, not a constant, so N processes share one compiled program through JAX's
@@ -10,7 +10,8 @@ persistent cache):
   (:meth:`~flatswarm.FlatnessController.agent_input`, the function the simulator vmaps with
   ``per_agent=True``).
 
-The world calls :meth:`Program.step`: the same RK4 step and downwash as ``simulate``.
+The world calls :meth:`Program.world_tick`: the simulator's own plant step and checks
+(:func:`flatswarm._simulator.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
 """
 
 from __future__ import annotations
@@ -24,18 +25,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError
+from .._flatmap import build_flat_outputs
+from .._graph import one_hop
 from .._network import Network
-from .._simulator import rk4_step
+from .._setup import Setup
+from .._simulator import plant_checks, plant_step
 from ..control import AgentView, FlatnessController
 from ..control._measurement import AccelerometerObserver, Observation, ObserverState
-from ..experiments import _simulation as crossing
-from ..experiments._scenario import ALL_PAIRS_MAX, Scenario
 from ._messages import Layouts
 
 #: Reference instants at which the member capacity K is sized.
 SIZING_SAMPLES = 64
-#: Most vehicles ``fly`` runs (one OS process each).
-MAX_VEHICLES = ALL_PAIRS_MAX
+#: Most vehicles one world flies (the exact model's member sets cost it O(N³) per tick).
+MAX_VEHICLES = 4096
 
 
 #: Resident memory of one vehicle process (JAX, Zenoh and the compiled per-agent functions),
@@ -56,35 +58,61 @@ def available_memory() -> int | None:
     return None
 
 
-#: Bytes per vehicle-tick that a flight keeps: the world's states, inputs and errors (11 float64
-#: for r = 4, m = 2) and each vehicle's timings (three Python floats).
-KEPT_PER_VEHICLE_TICK = 8 * 11 + 3 * 32
+def kept_per_vehicle_tick(r: int, m: int) -> int:
+    """Bytes per vehicle-tick that a flight keeps: the world's state (r·m), input (m) and error
+    (1) as float64, and each vehicle's timings (three Python floats)."""
+    return 8 * (r * m + m + 1) + 3 * 32
 
 
-def check_memory(n: int, steps: int = 0, available: int | None = None) -> None:
-    """Raise before anything starts if n vehicle processes (and what a flight of ``steps``
-    ticks keeps) would not fit in memory."""
+def check_memory(
+    n: int, steps: int = 0, available: int | None = None, r: int = 4, m: int = 2,
+    local: int | None = None,
+) -> None:  # fmt: skip
+    """Raise before anything starts if ``local`` vehicle processes (default n) and what a
+    flight of n vehicles and ``steps`` ticks keeps would not fit in memory."""
     avail = available_memory() if available is None else available
-    need = n * VEHICLE_BYTES + LAUNCHER_BYTES + n * steps * KEPT_PER_VEHICLE_TICK
+    procs = n if local is None else local
+    need = procs * VEHICLE_BYTES + LAUNCHER_BYTES + n * steps * kept_per_vehicle_tick(r, m)
     if avail is not None and need > 0.8 * avail:
         raise FlatswarmError(
-            f"scenario field 'vehicles': {n} vehicle processes for {steps} ticks need about "
+            f"setup field 'vehicles': {procs} vehicle processes for {steps} ticks need about "
             f"{need / 2**30:.1f} GiB ({VEHICLE_BYTES // 2**20} MiB each), but "
-            f"{avail / 2**30:.1f} GiB is available; fly fewer vehicles or ticks, or use simulate"
+            f"{avail / 2**30:.1f} GiB is available; fly fewer vehicles or ticks on this host, or "
+            "use simulate"
         )
 
 
-def check_scenario(sc: Scenario) -> None:
-    """Raise unless ``fly`` can run ``sc``: at most ``MAX_VEHICLES``, plant over all pairs."""
-    if sc.vehicles > MAX_VEHICLES:
+def check_setup(setup: Setup) -> None:
+    """Raise unless a flight can run ``setup``: a Setup from a factory (each process rebuilds
+    it), a :class:`FlatnessController` whose model is pairwise or uncoupled (a vehicle sums its
+    own neighbours' effects), and at most ``MAX_VEHICLES`` vehicles."""
+    if not isinstance(setup, Setup):
         raise FlatswarmError(
-            f"scenario field 'vehicles': fly runs one process per vehicle, at most "
-            f"{MAX_VEHICLES}, got {sc.vehicles}; use simulate for larger swarms"
+            f"fly needs a flatswarm Setup (fs.load_setup('file.py:NAME') or a scenario's "
+            f"Setup), got {type(setup).__name__}"
         )
-    if sc.reach() is not None:
+    if setup.source is None:
         raise FlatswarmError(
-            "scenario field 'plant_reach': the fly world sums the downwash over all pairs; "
-            "a truncated plant is for simulate"
+            "fly needs a Setup made by a factory, so that every vehicle's process can rebuild "
+            "it: write a function that returns the Setup and load it with "
+            "fs.load_setup('file.py:NAME') (or --setup file.py:NAME)"
+        )
+    ctl = setup.controller
+    if not isinstance(ctl, FlatnessController):
+        raise FlatswarmError(
+            f"fly runs Algorithm 1 per vehicle: the Setup's controller must be a "
+            f"FlatnessController, got {type(ctl).__name__}"
+        )
+    cpl = ctl.model.coupling
+    if cpl is not None and not cpl.is_pairwise:
+        raise FlatswarmError(
+            f"fly: the controller's model '{cpl.name}' is a dense coupling; a vehicle needs a "
+            "pairwise one (Coupling(pair=...)) to sum the effects of its own neighbours"
+        )
+    if setup.n > MAX_VEHICLES:
+        raise FlatswarmError(
+            f"setup field 'vehicles': one world flies at most {MAX_VEHICLES} vehicles, got "
+            f"{setup.n}; use simulate for larger swarms"
         )
 
 
@@ -93,36 +121,29 @@ class Program:
     """The compiled pieces of one run (see module).
 
     Attributes:
-        sc: the scenario.
+        setup: the run.
         K: member capacity: the most vehicles (itself included) one vehicle's model reads.
-        gain: the feedback gain (m, r·m), or None for the scenario's LQR weights (the launcher
-            computes it once and hands it to the vehicles, which then never import
-            python-control).
     """
 
-    sc: Scenario
+    setup: Setup
     K: int
-    gain: Any = None
     plant: Network = field(init=False, repr=False)
     ctl: FlatnessController = field(init=False, repr=False)
     _jit: dict[str, Any] = field(init=False, default_factory=dict, repr=False)
     _one_hop: bool = field(init=False, default=True, repr=False)
 
     def __post_init__(self) -> None:
-        from .. import _graph
-
-        check_scenario(self.sc)
-        object.__setattr__(self, "plant", crossing.plant_network(self.sc))
-        gain = None if self.gain is None else np.asarray(self.gain, np.float64)
-        object.__setattr__(self, "ctl", crossing.controller(self.sc, gain=gain))
-        cpl, r = self.ctl.model.coupling, self.ctl.model.r
-        plan = [] if cpl is None else _graph._plan(r, cpl.read_map(r), cpl.structure)
-        object.__setattr__(self, "_one_hop", all(set(st) <= {1} for st in plan))
+        check_setup(self.setup)
+        object.__setattr__(self, "plant", self.setup.plant)
+        ctl = self.setup.controller
+        assert isinstance(ctl, FlatnessController)
+        object.__setattr__(self, "ctl", ctl)
+        object.__setattr__(self, "_one_hop", one_hop(ctl.model.coupling, ctl.model.r))
 
     # -- shapes ---------------------------------------------------------------------------
     @property
     def n(self) -> int:
-        return self.sc.vehicles
+        return self.setup.n
 
     @property
     def r(self) -> int:
@@ -148,11 +169,11 @@ class Program:
 
     @property
     def steps(self) -> int:
-        return self.sc.steps
+        return self.setup.steps
 
     @property
     def dt(self) -> float:
-        return float(self.sc.dt)
+        return float(self.setup.dt)
 
     def _cached(self, name: str, fn: Any) -> Any:
         if name not in self._jit:
@@ -161,7 +182,7 @@ class Program:
 
     # -- vehicle --------------------------------------------------------------------------
     def _ref(self, i: Any, t: Any) -> tuple[Any, Any]:
-        Zr, Vr = crossing.reference(self.sc)(t)
+        Zr, Vr = self.setup.reference(t)
         return Zr[i], Vr[i]
 
     def measure_model(self, i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> tuple[Any, Any]:
@@ -212,8 +233,8 @@ class Program:
         ids = np.zeros(K, np.int32)
         mask = np.zeros(K, bool)
         mask[0] = True
-        z0 = np.asarray(crossing.reference(self.sc)(jnp.asarray(0.0))[0])
-        X0 = np.asarray(crossing.initial_state(self.sc, self.plant))
+        z0 = np.asarray(self.setup.reference(jnp.asarray(0.0))[0])
+        X0 = self.initial_state()
         zs = np.broadcast_to(z0[0], (K, r, m)).copy()
         if self.q:
             xi = self.observer_init(np.zeros((self.q, m)))
@@ -227,19 +248,9 @@ class Program:
 
     # -- world ----------------------------------------------------------------------------
     def initial_state(self) -> np.ndarray:
-        return np.asarray(crossing.initial_state(self.sc, self.plant))
-
-    def _step(self, X: Any, U: Any, alive: Any | None) -> Any:
-        _, _, field_p = self.plant.maps()
-        P, dt = self.plant.params, self.dt
-        if alive is None:
-            return rk4_step(lambda Y, W: field_p(Y, W, P, None, None), X, U, dt)
-        Xn = rk4_step(lambda Y, W: field_p(Y, W, P, alive, None), X, U, dt)
-        return jnp.where(alive[:, None, None], Xn, X)
+        return np.asarray(self.setup.x0)
 
     def _truth(self, X: Any) -> Any:
-        from .._flatmap import build_flat_outputs
-
         if not self.q:
             return jnp.zeros((X.shape[0], 0, self.m))
         sensors = build_flat_outputs(self.plant.subsystem, self.plant.coupling, self.q)
@@ -270,13 +281,6 @@ class Program:
         ids = jnp.where(keep, ids, jnp.arange(ids.shape[0])[:, None])
         return ids.astype(jnp.int32), jnp.sum(mask, axis=1).astype(jnp.int32)
 
-    def _checks(self, X: Any, U: Any) -> Any:
-        sub, cpl, P = self.plant.subsystem, self.plant.coupling, self.plant.params
-        fin = jnp.all(jnp.isfinite(X), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
-        reg = jax.vmap(sub.in_region)(X, U, P)
-        dom = cpl.in_domain(X, P, None) if cpl is not None and cpl.has_domain else fin | True
-        return jnp.stack([fin, reg, dom], axis=1)
-
     def world_view(self, X: Any, alive: Any) -> dict[str, np.ndarray]:
         """What the world publishes at X: members (N, K) (itself first, padding = itself),
         their counts (N,) and the true flat derivatives (N, q, m)."""
@@ -289,43 +293,60 @@ class Program:
 
     def world_tick(self, X: Any, U: Any, alive: Any, k: int, everyone: bool) -> dict[str, Any]:
         """One world tick, fused into one compiled call: X after one period under U held
-        (``simulate``'s RK4 step; with ``everyone`` False the dead are removed: their downwash
-        vanishes and their state is frozen), its checks (N, 3) (finite, in the region, in the
-        coupling's domain), the position errors (N,) and the next :meth:`world_view`."""
+        (``simulate``'s plant step; with ``everyone`` False the dead are removed: their coupling
+        vanishes and their state is frozen), its checks (N, 3) (finite, in the coupling's
+        domain, in the region), the tracking errors (N,) and the next :meth:`world_view`."""
         name = "world_tick" if everyone else "world_tick_alive"
+        step, checks = plant_step(self.plant, self.dt), plant_checks(self.plant)
+        track = self.setup.tracked
 
         def f(X: Any, U: Any, alive: Any, k: Any) -> dict[str, Any]:
-            Xn = self._step(X, U, None if everyone else alive)
-            ref = crossing.reference(self.sc)((k + 1) * self.dt)[0][:, 0]
+            Xn = step(X, U, None, None if everyone else alive)
+            gap = Xn[:, 0] - self.setup.reference((k + 1) * self.dt)[0][:, 0]
+            if track is not None:
+                gap = gap[:, jnp.asarray(track)]
             ids, counts = self._members(Xn, alive)
             return {
-                "X": Xn, "checks": self._checks(Xn, U),
-                "errors": jnp.linalg.norm(Xn[:, 0] - ref, axis=-1),
+                "X": Xn, "checks": jnp.stack(checks(Xn, U), axis=1),
+                "errors": jnp.linalg.norm(gap, axis=-1),
                 "ids": ids, "counts": counts, "truth": self._truth(Xn),
             }  # fmt: skip
 
         return jax.device_get(self._cached(name, f)(X, U, alive, np.int32(k)))
 
+    def failure_text(self, checks: np.ndarray, i: int, t: float) -> str:
+        """What a failed world check means, in the Setup's own words (its region and domain
+        help), as ``simulate`` says it."""
+        sub, cpl = self.plant.subsystem, self.plant.coupling
+        col = int(np.argmin(checks[i]))
+        if col == 0:
+            return f"{sub.name} i={i} diverged (non-finite state or input) at t = {t:g} s"
+        if col == 1:
+            help_ = (cpl.domain_help if cpl is not None else None) or "domain(X) is False there"
+            name = cpl.name if cpl is not None else "the coupling"
+            return f"{sub.name} i={i} left the domain of {name} at t = {t:g} s: {help_}"
+        return f"{sub.name} i={i} left its region at t = {t:g} s: " + (
+            sub.region_help or "region is False there"
+        )
 
-def member_capacity(sc: Scenario) -> int:
+
+def member_capacity(setup: Setup, capacity: int | None = None) -> int:
     """K: the most members (itself included) along the reference, with a margin, at most N;
-    the scenario's ``capacity`` (neighbours, itself excluded) when given."""
-    n = sc.vehicles
-    if sc.capacity is not None:
-        return min(n, sc.capacity + 1)
-    ctl = crossing.controller(sc)
-    if ctl.model.coupling is None:
+    ``capacity + 1`` when a capacity (neighbours, itself excluded) is given."""
+    n = setup.n
+    if capacity is not None:
+        return min(n, capacity + 1)
+    ctl = setup.controller
+    if not isinstance(ctl, FlatnessController) or ctl.model.coupling is None:
         return 1
-    plant = crossing.plant_network(sc)
-    ref = crossing.reference(sc)
-
-    prog = Program(sc, n)  # K = N: nothing is cut while counting
+    prog = Program(setup, n)  # K = N: nothing is cut while counting
+    plant = setup.plant
 
     def count(t: Any) -> Any:
-        Z, V = ref(t)
+        Z, V = setup.reference(t)
         X = plant.pure_flat_to_state(Z, V)[0]
         return jnp.max(prog._members(X, jnp.ones(n, bool))[1])
 
-    ts = jnp.linspace(0.0, sc.duration, SIZING_SAMPLES)
+    ts = jnp.linspace(0.0, setup.t1, SIZING_SAMPLES)
     most = int(jnp.max(jax.jit(jax.vmap(count))(ts)))
     return min(n, math.ceil(1.15 * most) + 1)

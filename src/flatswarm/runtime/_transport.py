@@ -49,12 +49,12 @@ def check_run_id(run: str) -> str:
     return run
 
 
-def check_endpoint(endpoint: str) -> str:
+def check_endpoint(endpoint: str, option: str = "--listen") -> str:
     """A Zenoh endpoint such as ``tcp/127.0.0.1:7447``, with a fixed port (the vehicles are told
     where to connect)."""
     if not isinstance(endpoint, str) or not _ENDPOINT.match(endpoint) or len(endpoint) > 200:
         raise FlatswarmError(
-            "argument --listen: expected a Zenoh endpoint such as tcp/127.0.0.1:7447, got "
+            f"argument {option}: expected a Zenoh endpoint such as tcp/127.0.0.1:7447, got "
             f"{endpoint!r}"
         )
     port = endpoint.rsplit(":", 1)[-1] if ":" in endpoint.split("/", 1)[1] else ""
@@ -62,7 +62,7 @@ def check_endpoint(endpoint: str) -> str:
         not port.isdigit() or not 0 < int(port) < 65536
     ):
         raise FlatswarmError(
-            f"argument --listen: the endpoint needs a port in 1..65535, got {endpoint!r}"
+            f"argument {option}: the endpoint needs a port in 1..65535, got {endpoint!r}"
         )
     return endpoint
 
@@ -117,6 +117,21 @@ def open_session(mode: str, listen: list[str], connect: list[str]) -> Any:
         raise FlatswarmError(f"cannot open a Zenoh {mode} session on {where}: {reason}") from None
 
 
+def open_retrying(mode: str, listen: list[str], connect: list[str], wait_s: float) -> Any:
+    """:func:`open_session`, retried for up to ``wait_s`` seconds while nothing listens on the
+    endpoints yet (a vehicle may start before its world or router)."""
+    import time
+
+    end = time.monotonic() + wait_s
+    while True:
+        try:
+            return open_session(mode, listen, connect)
+        except FlatswarmError:
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.5)
+
+
 def publisher(session: Any, key_expr: str) -> Any:
     """A publisher that blocks rather than drops when a queue is full: a lost measurement or
     input would stall a lockstep tick until its timeout."""
@@ -142,3 +157,33 @@ def guarded(fn: Callable[..., None]) -> Callable[..., None]:
 def payload(sample: Any) -> bytes:
     """The bytes of a Zenoh sample."""
     return bytes(sample.payload.to_bytes())
+
+
+def run_router(
+    listen: list[str], connect: list[str], *, stop: Any = None, say: Callable[[str], None] = print
+) -> int:
+    """A Zenoh router session (``flatswarm router``) until SIGINT/SIGTERM, or until ``stop``
+    (a ``threading.Event``) is set: one per host, relaying its vehicles to the others."""
+    import signal
+    import threading
+
+    event = stop or threading.Event()
+    for ep in listen:
+        check_endpoint(ep)
+    for ep in connect:
+        check_endpoint(ep, "--connect")
+    session = open_session("router", listen, connect)
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: event.set())
+    try:
+        say(f"router: listening on {', '.join(listen)}"
+            + (f", connected to {', '.join(connect)}" if connect else ""))  # fmt: skip
+        while not event.wait(0.2):
+            pass
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+        session.close()
+    return 0

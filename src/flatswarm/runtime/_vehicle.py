@@ -17,14 +17,20 @@ the loss injection, or is held back by ``--delay`` past that bound, is *missing*
 of Ψ^i's model for the tick. Data for a tick already computed is *late*: counted, never used for
 its own tick, and kept as the member's last value under ``hold``.
 
-Run as ``python -m flatswarm.runtime._vehicle SPEC.json I RUN`` (the run id, only so that a
-process list shows which run a vehicle belongs to); it exits by itself when the world
-says stop, when the world's liveliness token vanishes, when its parent dies, or at the
-spec's deadline.
+Start-up: the vehicle rebuilds its Setup from the source it was given, asks the world's
+queryable ``flatswarm/<run>/world/info`` for the flight (the run id may be left out when one
+world answers), and compares the two Setups' digests; on a mismatch it tells the world
+(``<i>/refuse``) and exits with code 3, so the flight ends instead of flying a wrong Setup.
+
+Run as ``flatswarm vehicle`` or ``python -m flatswarm.runtime._vehicle --source-file F --id I
+--connect ENDPOINT``; it exits by itself when the world says stop, when the world's liveliness
+token vanishes, when its parent (``--parent``) dies, or at the flight's deadline. Its report
+(counters, timings) goes to the world over ``<i>/report``.
 """
 
 from __future__ import annotations
 
+import argparse
 import gc
 import json
 import os
@@ -79,8 +85,7 @@ def lost(seed: int, receiver: int, sender: int, tick: int, p: float) -> bool:
 class Vehicle:
     """The state of one vehicle's process (see module)."""
 
-    def __init__(self, spec: dict[str, Any], i: int) -> None:
-        from ..experiments._scenario import Scenario
+    def __init__(self, spec: dict[str, Any], i: int, setup: Any) -> None:
         from . import _messages as msg
         from ._program import Program
         from ._stats import Counters
@@ -88,8 +93,8 @@ class Vehicle:
         self.spec, self.i, self.n = spec, i, int(spec["n"])
         self.run, self.rh = spec["run"], msg.run_hash(spec["run"])
         self.opt = spec["options"]
-        sc = Scenario(**_scenario_fields(spec["scenario"]))
-        self.prog = Program(sc, int(spec["K"]), gain=spec["gain"])
+        self.parent = spec.get("parent")
+        self.prog = Program(setup, int(spec["K"]))
         self.lay = self.prog.layouts
         self.want_mocap = self.prog.q == 0 and self.prog.coupled
         self.delayed = float(spec["options"]["delay_ms"]) > 0
@@ -288,9 +293,23 @@ class Vehicle:
                     return max(ready)
                 if self.stop or (self.world_seen and not self.world_alive):
                     return None
-                if time.monotonic() > deadline or os.getppid() != self.spec["launcher_pid"]:
+                if time.monotonic() > deadline or self._orphaned():
                     return None
                 self.cv.wait(0.2)
+
+    def _orphaned(self) -> bool:
+        return self.parent is not None and os.getppid() != self.parent
+
+    @guarded
+    def _kill(self, sample: Any) -> None:
+        from ._transport import payload
+
+        try:
+            who = json.loads(payload(sample)).get("vehicle")
+        except (ValueError, AttributeError):
+            return
+        if who == self.i:  # a fault asked by a world whose vehicles are not its children
+            os.kill(os.getpid(), signal.SIGKILL)
 
     def run_loop(self, session: Any) -> int:
         from ._transport import key
@@ -453,14 +472,6 @@ class Vehicle:
         return None
 
 
-def _scenario_fields(d: dict[str, Any]) -> dict[str, Any]:
-    out = dict(d)
-    for k in ("cutoff", "plant_reach", "altitudes"):
-        if isinstance(out.get(k), list):
-            out[k] = tuple(out[k])
-    return out
-
-
 def configure_cache(cache_dir: str) -> None:
     """JAX's persistent compilation cache, for every compile of this process."""
     import jax
@@ -470,16 +481,56 @@ def configure_cache(cache_dir: str) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-def main(argv: list[str]) -> int:
-    _die_with_parent()
-    spec_path, i = argv[0], int(argv[1])
-    spec = json.loads(Path(spec_path).read_text())
-    if os.getppid() != spec["launcher_pid"]:
-        return 1
-    if i in spec.get("fail_at_start", []):  # a test hook: a vehicle that dies at start-up
-        print(f"vehicle {i}: failing at start-up as asked (fail_at_start)", flush=True)
-        return 1
-    configure_cache(spec["cache_dir"])
+#: Seconds a vehicle waits for the world's flight description before it gives up.
+WORLD_WAIT_S = 300.0
+
+
+class Refused(Exception):
+    """The vehicle must not fly (its Setup differs, or its id is not in the roster)."""
+
+
+def ask_world(session: Any, run: str | None, timeout: float) -> dict[str, Any]:
+    """The world's flight description (its info queryable), waited for up to ``timeout`` s."""
+    from ._transport import key, payload
+
+    end = time.monotonic() + timeout
+    while True:
+        found: dict[str, dict[str, Any]] = {}
+        for reply in session.get(key(run or "*", "world", "info"), timeout=1.0):
+            ok = getattr(reply, "ok", None)
+            if ok is None:
+                continue
+            try:
+                info = json.loads(payload(ok))
+                found[str(info["run"])] = info
+            except (ValueError, KeyError, TypeError):
+                continue
+        if len(found) == 1:
+            return next(iter(found.values()))
+        if len(found) > 1:
+            raise Refused(
+                f"several worlds answer ({', '.join(sorted(found))}); name one with --run"
+            )
+        if time.monotonic() > end:
+            where = f"run {run!r}" if run else "any run"
+            raise Refused(f"no world answered for {where} within {timeout:g} s")
+        time.sleep(0.2)
+
+
+def run_vehicle(
+    source: Any, i: int, connect: str, *, run: str | None = None, mode: str = "client",
+    parent: int | None = None, cache_dir: str | None = None, warm_flag: str | None = None,
+    say: Any = None, wait_s: float = WORLD_WAIT_S,
+) -> int:  # fmt: skip
+    """One vehicle, in this process, from start-up to its report (see module). Returns the exit
+    code: 0 flown, 1 the world went away or a start-up hook failed, 3 refused."""
+    from .._setup import SetupSource
+    from ._options import default_cache_dir
+    from ._transport import key, open_retrying
+    from ._world import refusal
+
+    say = say or (lambda text: print(text, flush=True))
+    configure_cache(cache_dir or default_cache_dir())
     import jax
 
     # A vehicle's calls are tiny: run them on this thread, not through XLA's dispatch thread
@@ -487,53 +538,114 @@ def main(argv: list[str]) -> int:
     jax.config.update("jax_cpu_enable_async_dispatch", False)
     import flatswarm  # noqa: F401  (float64)
 
-    from ._transport import key, open_session
-
-    veh = Vehicle(spec, i)
-    veh.prog.warm_vehicle()
-    if i == 0:  # the compilation cache is filled: the launcher starts the others now
-        Path(spec["report_dir"], "warm").touch()
-    mode = spec["mode"]
-    session = open_session(mode, ["tcp/127.0.0.1:0"] if mode == "peer" else [], [spec["endpoint"]])
-    code = 1
+    src = source if isinstance(source, SetupSource) else SetupSource.from_dict(source)
+    setup = src.load()
+    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
+    session = open_retrying(mode, listen, [connect], wait_s)
     try:
-        run = spec["run"]
-        session.declare_subscriber(
-            key(run, i, "meas"), lambda s: veh._world_msg(veh.msg.Kind.MEAS, s)
-        )
-        session.declare_subscriber(
-            key(run, i, "mocap"), lambda s: veh._world_msg(veh.msg.Kind.MOCAP, s)
-        )
-        session.declare_subscriber(key(run, "world", "stop"), veh._stop)
-        session.declare_queryable(key(run, i, "zv"), veh._query)
-        session.declare_queryable(key(run, i, "hello"), veh._hello)
-        session.liveliness().declare_subscriber(
-            key(run, "*", "alive"), veh._liveliness, history=True
-        )
-        # Members of tick 0, subscribed before this vehicle says it is ready.
-        for j in spec.get("initial_members", {}).get(str(i), []):
-            if j != i:
-                veh.subs[j] = session.declare_subscriber(key(run, j, "zv"), veh._zv)
-                veh.last_member[j] = 0
-        # Ready only once every initial member answers: its reply comes over the link our
-        # subscriptions went out on, so its publications of tick 0 will reach us.
-        veh.greet(session, [j for j in spec.get("initial_members", {}).get(str(i), []) if j != i])
-        token = session.liveliness().declare_token(key(run, i, "alive"))
-        code = veh.run_loop(session)
-        report = {
-            "vehicle": i, "counters": veh.counters.snapshot(),
-            "events": {**veh.events, "callback_errors": getattr(veh, "callback_errors", 0)},
-            "compute_s": veh.compute, "phases": veh.phases,
-            "cpu_s": veh.cpu_s, "ticks": len(veh.compute),
-        }  # fmt: skip
-        out = Path(spec["report_dir"]) / f"vehicle-{i}.json"
-        tmp = out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(report))
-        tmp.replace(out)
-        token.undeclare()
+        try:
+            info = ask_world(session, run, wait_s)
+        except Refused as exc:
+            say(f"vehicle {i}: {exc}")
+            return 1
+        run = info["run"]
+        why = refusal(setup.digest(), info)
+        if why is None and not 0 <= i < int(info["n"]):
+            why = f"its id is not in the world's roster 0..{int(info['n']) - 1}"
+        if why is not None:
+            session.put(key(run, i, "refuse"), json.dumps({"reason": why}).encode())
+            time.sleep(0.2)  # let the put leave before the session closes
+            say(f"vehicle {i}: refused: {why}")
+            return 3
+        if i in info.get("fail_at_start", []):  # a test hook: a vehicle that dies at start-up
+            say(f"vehicle {i}: failing at start-up as asked (fail_at_start)")
+            return 1
+        spec = {**info, "parent": parent}
+        say(f"vehicle {i}: flying run {run} ({info['n']} vehicles)")
+        code = _fly(session, spec, i, setup, warm_flag)
+        say(f"vehicle {i}: done (exit {code})")
+        return code
     finally:
         session.close()
+
+
+def _fly(session: Any, spec: dict[str, Any], i: int, setup: Any, warm_flag: str | None) -> int:
+    from ._transport import key
+
+    veh = Vehicle(spec, i, setup)
+    veh.prog.warm_vehicle()
+    if warm_flag:  # the compilation cache is filled: the launcher starts the others now
+        Path(warm_flag).touch()
+    run = spec["run"]
+    session.declare_subscriber(key(run, i, "meas"), lambda s: veh._world_msg(veh.msg.Kind.MEAS, s))
+    session.declare_subscriber(
+        key(run, i, "mocap"), lambda s: veh._world_msg(veh.msg.Kind.MOCAP, s)
+    )
+    session.declare_subscriber(key(run, "world", "stop"), veh._stop)
+    session.declare_subscriber(key(run, "world", "kill"), veh._kill)
+    session.declare_queryable(key(run, i, "zv"), veh._query)
+    session.declare_queryable(key(run, i, "hello"), veh._hello)
+    session.liveliness().declare_subscriber(key(run, "*", "alive"), veh._liveliness, history=True)
+    # Members of tick 0, subscribed before this vehicle says it is ready.
+    first = [j for j in spec.get("initial_members", {}).get(str(i), []) if j != i]
+    for j in first:
+        veh.subs[j] = session.declare_subscriber(key(run, j, "zv"), veh._zv)
+        veh.last_member[j] = 0
+    # Ready only once every initial member answers: its reply comes over the link our
+    # subscriptions went out on, so its publications of tick 0 will reach us.
+    veh.greet(session, first)
+    token = session.liveliness().declare_token(key(run, i, "alive"))
+    code = veh.run_loop(session)
+    report = {
+        "vehicle": i, "counters": veh.counters.snapshot(),
+        "events": {**veh.events, "callback_errors": getattr(veh, "callback_errors", 0)},
+        "compute_s": veh.compute, "phases": veh.phases,
+        "cpu_s": veh.cpu_s, "ticks": len(veh.compute), "rss_mib": _rss_mib(),
+    }  # fmt: skip
+    session.put(key(run, i, "report"), json.dumps(report).encode())
+    time.sleep(0.1)  # the report leaves before the token goes
+    token.undeclare()
     return code
+
+
+def _rss_mib() -> float | None:
+    """This process's peak resident memory [MiB] (Linux)."""
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except (ImportError, OSError):
+        return None
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="python -m flatswarm.runtime._vehicle")
+    ap.add_argument("--source-file", required=True)
+    ap.add_argument("--id", type=int, required=True)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--mode", choices=("client", "peer"), default="client")
+    ap.add_argument("--run", default=None)
+    ap.add_argument("--parent", type=int, default=None)
+    ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--warm-flag", default=None)
+    args = ap.parse_args(argv)
+    if args.parent is not None:
+        _die_with_parent()
+        if os.getppid() != args.parent:
+            return 1
+    source = json.loads(Path(args.source_file).read_text())
+    try:
+        return run_vehicle(
+            source, args.id, args.connect, run=args.run, mode=args.mode, parent=args.parent,
+            cache_dir=args.cache_dir, warm_flag=args.warm_flag,
+        )  # fmt: skip
+    except Exception as exc:  # one line for the launcher's log, not a traceback
+        from .._errors import FlatswarmError
+
+        if isinstance(exc, FlatswarmError):
+            print(f"vehicle {args.id}: {exc}", flush=True)
+            return 2
+        raise
 
 
 if __name__ == "__main__":
