@@ -13,6 +13,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import control, systems  # noqa: E402
+from ._allocate import allocate, run_growing, sample_outputs  # noqa: E402
 from ._coupling import Coupling, dependency_pattern  # noqa: E402
 from ._errors import (  # noqa: E402
     FlatswarmError,
@@ -62,6 +63,7 @@ __all__ = [
     "SingularityError",
     "StructureError",
     "__version__",
+    "allocate",
     "ancestors",
     "control",
     "dependency_pattern",
@@ -71,6 +73,8 @@ __all__ = [
     "load_setup",
     "parse_set",
     "rollout",
+    "run_growing",
+    "sample_outputs",
     "simulate",
     "systems",
 ]

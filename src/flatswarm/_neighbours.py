@@ -11,7 +11,8 @@ O(N log N) work and O(N·3^(m−1)·M) memory, M the capacity of one such run. N
 is made. Both capacities are fixed at trace time, so a change of neighbours never recompiles;
 what did not fit is counted,
 not dropped silently: :attr:`Neighbours.counts` and :attr:`Neighbours.occupancy` report the true
-sizes, and the simulator turns an overflow into a rerun or an error naming the capacity needed.
+sizes, and the simulator turns an overflow into an error naming the capacity needed. The
+capacities are sized before a run, and regrown after an overflow, in ``_allocate.py``.
 """
 
 from __future__ import annotations
@@ -286,6 +287,12 @@ class NeighbourCache(NamedTuple):
     worst: Array
     builds: Array
 
+    @property
+    def stats(self) -> Array:
+        """(5,) int32: ``worst`` then ``builds``, a list's statistics as the simulator reports
+        them (``AbstractController.list_stats``)."""
+        return jnp.concatenate([self.worst, self.builds[None]])
+
 
 def cache_init(cells: CellList, Y: Array) -> NeighbourCache:
     """Build the first list at Y (N, m)."""
@@ -325,7 +332,8 @@ class CapacityError(FlatswarmError):
 
     Attributes:
         needed: ``{list: (capacity, cell_capacity, edge_capacity, stale)}`` actually required
-            ("plant" or "model").
+            ("plant", or the name a controller gives its list, e.g. "model"); empty when a
+            controller reported an overflow without its lists' statistics.
     """
 
     def __init__(self, message: str, needed: dict[str, tuple[int, int, int, bool]]) -> None:

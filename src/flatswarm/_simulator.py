@@ -19,7 +19,14 @@ import numpy as np
 
 from ._errors import FlatswarmError, NonFiniteError, ShapeError, SingularityError
 from ._flatmap import build_flat_outputs
-from ._neighbours import CapacityError, Neighbours, cache_init, cache_update, mark_stale
+from ._neighbours import (
+    CapacityError,
+    CellList,
+    Neighbours,
+    cache_init,
+    cache_update,
+    mark_stale,
+)
 from ._network import Network
 from ._result import SimulationResult
 from ._setup import (
@@ -179,12 +186,13 @@ def simulate(
             f"{MAX_RECORD_BYTES / 2**30:.0f} GiB); record less (record=False keeps the "
             "reductions only) or run fewer steps"
         )
-    model = getattr(controller, "model", None)
-    if isinstance(model, Network) and model.state_shape != plant.state_shape:
+    shape = controller.state_shape
+    if shape is not None and tuple(shape) != plant.state_shape:
         raise ShapeError(
-            f"the controller's model has state shape (N, r, m) = {model.state_shape}, but the "
+            f"the controller's model has state shape (N, r, m) = {tuple(shape)}, but the "
             f"plant has {plant.state_shape}"
         )
+    _controller_lists(controller)
     check_reference(reference, N, r, m)
     q = controller.truth_orders
     if q > r:
@@ -285,7 +293,7 @@ def finish(
     lists_at = int(fail[CHECKS.index("lists"), 0])
     others_at = int(np.delete(fail[:, 0], CHECKS.index("lists")).min())
     if lists_at <= others_at:
-        _check_capacity(plant, controller, series)
+        _check_capacity(plant, controller, series, dt)
     _check_run(plant, controller, series, ts)
     has = "y" in series
     refs = None
@@ -311,7 +319,7 @@ def finish(
         comm_max=int(series["acc:comm_max"]) if counted else None,
         messages=series["messages"] if counted else None,
         comm_truncated=bool(series["acc:comm_over"]),
-        message_bytes=int(getattr(controller, "message_bytes", 0)),
+        message_bytes=int(controller.message_bytes),
         channel_range={
             name: (float(series[f"acc:min:{name}"]), float(series[f"acc:max:{name}"]))
             for name in channel_names
@@ -380,10 +388,27 @@ class _Loop:
     reductions: Callable[[Any], dict[str, Array]]
 
 
-def _model_cells(controller: AbstractController) -> Any:
-    model = getattr(controller, "model", None)
-    cpl = getattr(model, "coupling", None)
-    return None if cpl is None else cpl.neighbours
+def _controller_lists(controller: AbstractController) -> dict[str, CellList]:
+    """The controller's :meth:`~flatswarm.control.AbstractController.neighbour_lists`, checked:
+    names that are not the plant's ("plant"), each a CellList."""
+    lists = controller.neighbour_lists()
+    if not isinstance(lists, Mapping):
+        raise FlatswarmError(
+            f"{type(controller).__name__}.neighbour_lists() must return a dict of CellLists by "
+            f"name, got {type(lists).__name__}"
+        )
+    for name, cells in lists.items():
+        if not isinstance(name, str) or not name or name == "plant" or ":" in name:
+            raise FlatswarmError(
+                f"{type(controller).__name__}.neighbour_lists(): list names must be non-empty "
+                f"strings without ':', other than 'plant' (the plant's list), got {name!r}"
+            )
+        if not isinstance(cells, CellList):
+            raise FlatswarmError(
+                f"{type(controller).__name__}.neighbour_lists()[{name!r}] must be a CellList, "
+                f"got {type(cells).__name__}"
+            )
+    return dict(lists)
 
 
 def _compose(
@@ -405,7 +430,6 @@ def _compose(
     check_plant = plant_checks(plant)
     N = plant.n
     series = bool(rec.series)
-    model_cells = _model_cells(controller)
     if cells is not None and cells.skin <= 0:
         raise FlatswarmError(
             f"{cpl.name if cpl else 'plant'}: a plant's neighbour list needs skin > 0, since the "
@@ -470,9 +494,7 @@ def _compose(
         if pc is not None:
             assert cells is not None
             lists = lists | cells.overflow(pc.nb) | (pc.worst[3] > 0)
-        mc = getattr(c, "neighbours", None)
-        if mc is not None and model_cells is not None:
-            lists = lists | model_cells.overflow(mc.nb)
+        lists = lists | jnp.asarray(info.get("lists_overflow", False), bool)
         fail = first(fail, 4, k, lists[None])
         new_acc = {
             "err_sum": acc["err_sum"] + jnp.where(ok, err, 0.0),
@@ -509,25 +531,31 @@ def _compose(
         _, c, pc, acc = carry
         red = {f"acc:{k}": v for k, v in acc.items()}
         if pc is not None:
-            red["nb:plant"] = jnp.concatenate([pc.worst, pc.builds[None]])
-        mc = getattr(c, "neighbours", None)
-        if mc is not None:
-            red["nb:model"] = jnp.concatenate([mc.worst, mc.builds[None]])
+            red["nb:plant"] = pc.stats
+        for name, stats in controller.list_stats(c).items():
+            red[f"nb:{name}"] = jnp.asarray(stats, jnp.int32)
         return red
 
     run = jax.jit(lambda carry, ks: jax.lax.scan(body, carry, ks))
     return _Loop(init=init, body=body, run=run, cache={}, reductions=reductions)
 
 
-def _lists(plant: Network, controller: AbstractController) -> list[tuple[str, str, Any]]:
-    """(series key, coupling name, CellList) of every neighbour list in the loop."""
+def _lists(plant: Network, controller: AbstractController) -> list[tuple[str, str, CellList]]:
+    """(series key, name in messages, CellList) of every neighbour list in the loop: the plant's
+    and the controller's (:meth:`~flatswarm.control.AbstractController.neighbour_lists`)."""
     out = []
     if plant.coupling is not None and plant.coupling.neighbours is not None:
         out.append(("nb:plant", plant.coupling.name, plant.coupling.neighbours))
-    cells = _model_cells(controller)
-    if cells is not None:
-        model = controller.model  # type: ignore[attr-defined]
-        out.append(("nb:model", f"controller model {model.coupling.name}", cells))
+    own = _controller_lists(controller)
+    model = controller.model_name
+    for name, cells in own.items():
+        if model is None:
+            label = f"controller list '{name}'"
+        elif len(own) == 1:
+            label = f"controller model {model}"
+        else:
+            label = f"controller model {model}, list '{name}'"
+        out.append((f"nb:{name}", label, cells))
     return out
 
 
@@ -536,6 +564,8 @@ def _neighbour_meta(
 ) -> dict[str, Any]:
     meta = {}
     for key, name, cells in _lists(plant, controller):
+        if key not in series:  # a controller list without statistics (list_stats)
+            continue
         w = series[key]
         meta[key.split(":")[1]] = {
             "coupling": name,
@@ -552,12 +582,14 @@ def _neighbour_meta(
 
 
 def _check_capacity(
-    plant: Network, controller: AbstractController, series: Mapping[str, np.ndarray]
+    plant: Network, controller: AbstractController, series: Mapping[str, np.ndarray], dt: float
 ) -> None:
     """Raise :class:`CapacityError` if any neighbour list dropped a candidate during the run."""
     needed: dict[str, tuple[int, int, int, bool]] = {}
     words = []
     for key, name, cells in _lists(plant, controller):
+        if key not in series:
+            continue
         w = np.asarray(series[key])
         most, cell, total, stale = int(w[0]), int(w[1]), int(w[2]), bool(w[3])
         E = cells.edge_capacity
@@ -578,6 +610,16 @@ def _check_capacity(
             "neighbour list overflow, the run is invalid (a dropped neighbour is a wrong "
             f"controller): {'; '.join(words)}",
             needed,
+        )
+    k = int(np.asarray(series["acc:fail"])[CHECKS.index("lists"), 0])
+    if k != _NEVER:  # reported in info["lists_overflow"], with no statistics that name it
+        own = ", ".join(f"'{n}'" for n in _controller_lists(controller)) or "none declared"
+        raise CapacityError(
+            "neighbour list overflow, the run is invalid (a dropped neighbour is a wrong "
+            f"controller): {type(controller).__name__} reported one at t={(k + 1) * dt:.2f} s "
+            f"(info['lists_overflow']; its lists: {own}), without statistics (list_stats) "
+            "that name the capacity needed",
+            {},
         )
 
 
@@ -612,9 +654,9 @@ def _check_run(
             f"{sub.name} i={i} left its region at t={ts[k]:.2f} s: "
             f"{sub.region_help or 'region is False there'}"
         )
-    model = controller.model  # type: ignore[attr-defined]
+    model = controller.model_name
     raise SingularityError(
-        f"the controller's model {model.coupling.name} lost its acyclic order at "
+        f"the controller's model{'' if model is None else ' ' + model} lost its acyclic order at "
         f"t={k * (ts[0]):.2f} s: {sub.name} i={i} is acted on by a vehicle that comes later in "
         "the index order (a lower-triangular model needs every interacting pair in index "
         "order; use a model that needs no order, e.g. the approximate one)"

@@ -22,7 +22,7 @@ import numpy as np
 from .. import _graph
 from .._coupling import Coupling
 from .._errors import FlatswarmError, ShapeError, StructureError
-from .._neighbours import NeighbourCache, Neighbours, cache_init, cache_update
+from .._neighbours import CellList, NeighbourCache, Neighbours, cache_init, cache_update
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
 from ._gain import as_gain
@@ -69,7 +69,19 @@ class AgentView(NamedTuple):
 
 
 class AbstractController(ABC):
-    """Interface of a network controller, interchangeable in the simulator and in a vehicle."""
+    """Interface of a network controller, interchangeable in the simulator and in a vehicle.
+
+    The simulator knows a controller through this interface alone. Besides U, a step's ``info``
+    may hold, all optional: ``comm`` (N,) int32, each agent's communication-set size (−1: not
+    counted); ``valid`` (N,) bool, False where the controller's model broke its acyclic order;
+    ``comm_over`` () bool, a padded set was cut; ``diag``, named per-step scalars kept as
+    series; and ``lists_overflow`` () bool, True if one of the controller's neighbour lists
+    dropped a candidate this step (the run then raises :class:`~flatswarm.CapacityError`).
+
+    A controller that keeps neighbour lists declares them (:meth:`neighbour_lists`) and their
+    statistics (:meth:`list_stats`), so that the simulator reports them in
+    ``result.neighbours`` and names the capacity an overflowing one needed.
+    """
 
     @property
     @abstractmethod
@@ -90,6 +102,30 @@ class AbstractController(ABC):
     def message_bytes(self) -> int:
         """Bytes of one message of Algorithm 1 (0: the controller sends none)."""
         return 0
+
+    def neighbour_lists(self) -> dict[str, CellList]:
+        """The neighbour lists this controller keeps, by name (e.g. "model"; not "plant", the
+        plant's). Default: none."""
+        return {}
+
+    def list_stats(self, state: Any) -> dict[str, Array]:
+        """Each list's statistics in the controller ``state``, by its :meth:`neighbour_lists`
+        name: (5,) int32 [most candidates of one subsystem, fullest run of cells, most
+        candidates in all, 1 if a list was used beyond its skin, builds], as
+        :attr:`NeighbourCache.stats <flatswarm._neighbours.NeighbourCache.stats>`; the maxima
+        are over the run so far. Traceable. Default: none."""
+        return {}
+
+    @property
+    def model_name(self) -> str | None:
+        """The name of the controller's coupling model, in messages (None: no such model)."""
+        return None
+
+    @property
+    def state_shape(self) -> tuple[int, int, int] | None:
+        """(N, r, m) of the network this controller was built for, which ``simulate`` checks
+        against the plant's (None, the default: not checked)."""
+        return None
 
 
 def _gather(P: Any, idx: Array) -> Any:
@@ -183,6 +219,26 @@ class FlatnessController(AbstractController):
         r, m = self.model.r, self.model.m
         return 8 * (r * m + m) + 8
 
+    def neighbour_lists(self) -> dict[str, CellList]:
+        """``{"model": CellList}`` when the model's coupling sums over neighbour lists."""
+        cpl = self.model.coupling
+        return {} if cpl is None or cpl.neighbours is None else {"model": cpl.neighbours}
+
+    def list_stats(self, state: ControllerState) -> dict[str, Array]:
+        """``{"model": state.neighbours.stats}`` when the model keeps a list."""
+        return {} if state.neighbours is None else {"model": state.neighbours.stats}
+
+    @property
+    def model_name(self) -> str | None:
+        """The model's coupling name (None: an uncoupled model)."""
+        cpl = self.model.coupling
+        return None if cpl is None else cpl.name
+
+    @property
+    def state_shape(self) -> tuple[int, int, int]:
+        """The model's (N, r, m)."""
+        return self.model.state_shape
+
     def init(self, obs: Observation, dt: float) -> ControllerState:
         """Initial state (the measurement's); checks the measurement fits this model and dt."""
         check = getattr(self.meas, "check", None)
@@ -225,7 +281,8 @@ class FlatnessController(AbstractController):
         """One control instant: measure, feed back in flat space, evaluate Ψ.
 
         ``info`` holds Z, V, ``comm`` (each agent's |S^i_{r+1} \\ {i}|, from the neighbour
-        lists: no (N, N) array) and ``valid`` (False where the model's acyclic order is broken).
+        lists: no (N, N) array), ``valid`` (False where the model's acyclic order is broken)
+        and, for a model on neighbour lists, ``lists_overflow`` (:meth:`comm_info`).
         """
         Z, V, cache, nb = self.flat_feedback(state, obs, reference)
         U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
@@ -263,23 +320,27 @@ class FlatnessController(AbstractController):
     def comm_info(self, X: Array, nb: Neighbours | None = None) -> dict[str, Array]:
         """``comm`` (N,) int32 (−1 where not counted: a dense coupling, or a lower-triangular one
         beyond ``BITSET_MAX_N``), ``valid`` (N,) bool and ``comm_over`` (a padded set of more than
-        ``SET_CAPACITY`` was cut) at X, on the model's neighbour lists."""
+        ``SET_CAPACITY`` was cut) at X, on the model's neighbour lists ``nb``; with a list, also
+        ``lists_overflow`` (``nb`` dropped a candidate: a capacity was too small)."""
         cpl, P, N = self.model.coupling, self.model.params, self.model.n
         if cpl is None:
             return {"comm": jnp.zeros(N, jnp.int32), "valid": jnp.ones(N, bool)}
+        lists = {}
+        if nb is not None and cpl.neighbours is not None:
+            lists = {"lists_overflow": cpl.neighbours.overflow(nb)}
         valid = cpl.order_ok(X, nb, P)
         unknown = jnp.full(N, -1, jnp.int32)  # -1: not counted (reported as unknown)
         if not cpl.is_pairwise:
-            return {"comm": unknown, "valid": valid}
+            return {"comm": unknown, "valid": valid, **lists}
         if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
-            return {"comm": unknown, "valid": valid}
+            return {"comm": unknown, "valid": valid, **lists}
         struct = cpl.structure_of(X, nb)
         perm = None if cpl.order is None else cpl.permutation(X[:, 0])
         sizes, over = _graph.set_sizes(
             struct.idx, cpl.edges(X, struct, P), self.model.r, cpl.read_map(self.model.r),
             cpl.structure, perm,
         )  # fmt: skip
-        return {"comm": sizes - 1, "valid": valid, "comm_over": over}
+        return {"comm": sizes - 1, "valid": valid, "comm_over": over, **lists}
 
     # -- one agent ------------------------------------------------------------------------
     def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:

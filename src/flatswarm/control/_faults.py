@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError, ShapeError
-from .._neighbours import NeighbourCache
+from .._neighbours import CellList, NeighbourCache
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
 from ._controller import (
@@ -178,7 +178,7 @@ class LossyState(NamedTuple):
 
     @property
     def neighbours(self) -> NeighbourCache | None:
-        """The model's neighbour list, where the simulator looks for it (overflow checks)."""
+        """The wrapped controller's model list (reported through :meth:`LossyLinks.list_stats`)."""
         return self.inner.neighbours
 
 
@@ -242,6 +242,21 @@ class LossyLinks(AbstractController):
     @property
     def message_bytes(self) -> int:
         return self._ctrl.message_bytes
+
+    # The wrapped controller's lists and model, through the interface the simulator reads.
+    def neighbour_lists(self) -> dict[str, CellList]:
+        return self._ctrl.neighbour_lists()
+
+    def list_stats(self, state: Any) -> dict[str, Array]:
+        return self._ctrl.list_stats(state.inner)
+
+    @property
+    def model_name(self) -> str | None:
+        return self._ctrl.model_name
+
+    @property
+    def state_shape(self) -> tuple[int, int, int]:
+        return self._ctrl.state_shape
 
     def init(self, obs: Observation, dt: float) -> LossyState:
         """The wrapped controller's state and empty buffers (step 0 fills them)."""

@@ -37,7 +37,7 @@ from ._scenario import (
     quote,
     resolve_reach,
 )
-from ._simulation import Capacities, measure_capacities, run_growing
+from ._simulation import Capacities, measure_capacities
 
 #: Largest N of a 3D scenario. Above ``ALL_PAIRS_MAX`` the plant's downwash is truncated at
 #: ``DEFAULT_REACH3D`` (``plant_reach = "auto"``) and every sum runs over neighbour lists.
@@ -313,7 +313,7 @@ def size_capacities3d(sc: Scenario3D) -> Capacities:
     skin = max(0.2, 8.0 * sc.speed * sc.dt)  # a plant list outlasts twice a step's move
     big = Capacities((64, 64, None), (64, 64, None), skin)
     found = measure_capacities(
-        reference3d(sc), sc.duration, sc.vehicles,
+        reference3d(sc), sc.duration,
         {"plant": _plant_coupling3d(sc, big), "model": model_coupling3d(sc, big)},
     )  # fmt: skip
     return Capacities(found["plant"], found["model"], skin)
@@ -467,7 +467,7 @@ def simulate3d(
         )  # fmt: skip
 
     caps = size_capacities3d(sc) if sc.reach() is not None or not small else Capacities()
-    res, reruns = run_growing(run, caps, fixed=False)
+    res, reruns = caps.run_growing(run, fixed=False)
     meta = {**res.meta, "controller": sc.controller, "reruns": reruns}
     return Crossing3DResult(sc, replace(res, meta=meta))
 

@@ -8,20 +8,20 @@ in ``systems``, not in the core.
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental.jet import jet
 
+from .. import _allocate
+from .._allocate import SIZING_SAMPLES, Sizes, allocate, sample_outputs
 from .._coupling import Coupling
-from .._errors import FlatswarmError
-from .._neighbours import CapacityError, all_others
+from .._neighbours import all_others
 from .._network import Network
 from .._result import SimulationResult
 from .._simulator import Record, finish, rollout
@@ -31,6 +31,8 @@ from ..control import AccelerometerObserver, FlatnessController, LQRWeights, Mod
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
 from ..systems._downwash import taper_step
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
+
+R = TypeVar("R")
 
 
 def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
@@ -79,32 +81,40 @@ def taper_rise(z: Array) -> Array:
     return 1.0 - taper_step(z)
 
 
-#: Margin on the neighbour counts seen along the reference, for the tracking error.
-CAPACITY_MARGIN = 1.15
-#: Reference instants at which the neighbour lists are sized before a run.
-SIZING_SAMPLES = 5
-#: Most reruns after a neighbour-list overflow.
-MAX_RERUNS = 2
-
-
 @dataclass(frozen=True)
 class Capacities:
     """Neighbour-list capacities (K, M, E) of the plant and of the controller model, and the
-    lists' skin [m] (rebuild margin)."""
+    lists' skin [m] (rebuild margin): the scenario's two lists, under the names the simulator
+    gives them ("plant" and the :class:`FlatnessController`'s "model")."""
 
-    plant: tuple[int, int, int | None] = (16, 8, None)
-    model: tuple[int, int, int | None] = (16, 8, None)
+    plant: Sizes = (16, 8, None)
+    model: Sizes = (16, 8, None)
     skin: float = 0.2
+
+    @property
+    def lists(self) -> dict[str, Sizes]:
+        """``{"plant": plant, "model": model}``, as :func:`flatswarm.run_growing` takes them."""
+        return {"plant": self.plant, "model": self.model}
+
+    def with_lists(self, lists: Mapping[str, Sizes], skin: float) -> Capacities:
+        """These capacities with the plant's and model's from ``lists`` and the given skin."""
+        return Capacities(
+            lists.get("plant", self.plant), lists.get("model", self.model), float(skin)
+        )
+
+    def run_growing(self, run: Callable[[Capacities], R], fixed: bool = False) -> tuple[R, int]:
+        """``run(self)``, redone with the capacities a neighbour-list overflow asked for
+        (:func:`flatswarm.run_growing`: at most ``MAX_RERUNS`` times, the skin doubled if a list
+        went stale); ``fixed``: raise at once. Returns the result and the number of reruns."""
+        return _allocate.run_growing(
+            lambda lists, skin: run(self.with_lists(lists, skin)), self.lists, self.skin,
+            fixed=fixed,
+        )  # fmt: skip
 
 
 def default_skin(sc: Scenario) -> float:
     """0.2 m, or more for fast runs: a plant list must outlast twice a step's move (v·τ)."""
     return max(0.2, 8.0 * sc.speed * sc.dt)
-
-
-def _grow(need: tuple[int, ...]) -> tuple[int, int, int]:
-    K, M, E = (math.ceil(CAPACITY_MARGIN * v) + 1 for v in need[:3])
-    return (K, M, E)
 
 
 def size_capacities(sc: Scenario) -> Capacities:
@@ -116,7 +126,7 @@ def size_capacities(sc: Scenario) -> Capacities:
         return Capacities(fixed, fixed, skin)
     big = Capacities((64, 64, None), (64, 64, None), skin)
     found = measure_capacities(
-        reference(sc), sc.duration, sc.vehicles,
+        reference(sc), sc.duration,
         {"plant": _plant_coupling(sc, big), "model": _model(sc, big)},
     )  # fmt: skip
     return Capacities(found["plant"], found["model"], skin)
@@ -125,64 +135,21 @@ def size_capacities(sc: Scenario) -> Capacities:
 def measure_capacities(
     ref: Callable[[Array], tuple[Array, Array]],
     duration: float,
-    n: int,
     couplings: dict[str, Coupling | None],
-) -> dict[str, tuple[int, int, int | None]]:
+) -> dict[str, Sizes]:
     """(K, M, E) of each coupling's neighbour list from the neighbours seen along the
-    reference at ``SIZING_SAMPLES`` instants, plus ``CAPACITY_MARGIN`` (the default
-    :class:`Capacities` for a coupling without a list)."""
-    ts = jnp.linspace(0.0, duration, SIZING_SAMPLES)
-    Ys = jax.jit(jax.vmap(lambda t: ref(t)[0][:, 0]))(ts)
-    found: dict[str, tuple[int, int, int | None]] = {}
+    reference at ``SIZING_SAMPLES`` instants, plus ``CAPACITY_MARGIN``
+    (:func:`flatswarm.allocate`; the default :class:`Capacities` for a coupling without a
+    list). A list of more than ``MAX_CAPACITY`` candidates is refused."""
+    Ys = sample_outputs(ref, duration, SIZING_SAMPLES)
+    found: dict[str, Sizes] = {}
     for key, cpl in couplings.items():
         cells = None if cpl is None else cpl.neighbours
         if cells is None:
             found[key] = Capacities().plant
             continue
-        # count and occupancy are true sizes whatever K is; only a cell read to its end needs
-        # a second look with a larger cell capacity.
-        M = 16
-        while True:
-            search = jax.jit(cells.with_capacity(4, M))
-            need = (1, 1, 1)
-            for t in range(SIZING_SAMPLES):
-                nb = search(Ys[t])
-                need = (
-                    max(need[0], int(jnp.max(nb.counts))), max(need[1], int(nb.occupancy)),
-                    max(need[2], int(jnp.sum(nb.counts))),
-                )  # fmt: skip
-            if max(need[:2]) > MAX_CAPACITY:
-                raise FlatswarmError(
-                    f"{key} neighbour list: a vehicle would have {max(need[:2])} candidates "
-                    f"inside its coupling's box (most {MAX_CAPACITY}): the reach or cut-off is too "
-                    "large for this density of vehicles"
-                )
-            if need[1] <= M or M >= n:
-                break
-            M = min(4 * need[1], n)
-        found[key] = _grow(need)
+        found[key] = allocate(cells, Ys, limit=MAX_CAPACITY, name=f"{key} neighbour list")
     return found
-
-
-def run_growing(run: Callable[[Capacities], Any], caps: Capacities, fixed: bool) -> tuple[Any, int]:
-    """``run(caps)``, redone with the capacities a neighbour-list overflow asked for (at most
-    ``MAX_RERUNS`` times; the skin doubled if a list went stale); ``fixed``: raise at once.
-    Returns the result and the number of reruns."""
-    reruns = 0
-    while True:
-        try:
-            return run(caps), reruns
-        except CapacityError as exc:
-            if fixed or reruns >= MAX_RERUNS:
-                raise
-            grown = {k: _grow(v[:3]) for k, v in exc.needed.items()}
-            stale = any(v[3] for v in exc.needed.values())
-            caps = Capacities(
-                plant=grown.get("plant", caps.plant),
-                model=grown.get("model", caps.model),
-                skin=2.0 * caps.skin if stale else caps.skin,
-            )
-            reruns += 1
 
 
 def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coupling:
@@ -428,7 +395,7 @@ def simulate(
             progress=progress, record=record, shard=shard,
         )  # fmt: skip
 
-    res, reruns = run_growing(run, size_capacities(sc), sc.capacity is not None)
+    res, reruns = size_capacities(sc).run_growing(run, fixed=sc.capacity is not None)
     return CrossingResult(sc, replace(res, meta={**res.meta, "reruns": reruns}))
 
 
