@@ -279,7 +279,7 @@ def _floats(tree: Any) -> list[Any]:
         a = np.asarray(leaf)
         if a.dtype.kind in "fc":
             txt = np.format_float_scientific
-            vals = [txt(float(x), precision=DIGEST_DIGITS - 1) for x in a.reshape(-1).real]
+            vals = [txt(float(x), DIGEST_DIGITS - 1, unique=False) for x in a.reshape(-1).real]
         else:
             vals = [str(x) for x in a.reshape(-1)]
         out.append([list(a.shape), vals])

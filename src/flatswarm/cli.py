@@ -507,6 +507,19 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from .experiments._compare import CompareSettings, compare, format_compare, plot_compare
     from .experiments._scenario import Scenario
 
+    setup = None
+    if args.setup or args.set:
+        from ._cli_flight import setup_source
+
+        given = [f"--{k}" for k in ("vehicles", "columns", "duration") if getattr(args, k)]
+        if given:
+            raise FlatswarmError(
+                f"argument --setup: excludes {', '.join(given)} (the Setup says them)"
+            )
+        setup = setup_source(args).load()
+    args.vehicles = 4 if args.vehicles is None else args.vehicles
+    args.columns = 1 if args.columns is None else args.columns
+    args.duration = 5.0 if args.duration is None else args.duration
     n = _positive_int("--vehicles", args.vehicles, COMPARE_MAX_VEHICLES)
     if isinstance(args.horizon, int) and args.horizon < 1:
         raise FlatswarmError(
@@ -520,7 +533,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            res = compare(st, log=None if args.quiet else _say)
+            res = compare(st, setup=setup, log=None if args.quiet else _say)
     except FlatswarmError as exc:
         if args.json:
             _out(json.dumps({"error": str(exc)}))
@@ -664,12 +677,13 @@ def build_parser() -> argparse.ArgumentParser:
     cmp = sub.add_parser(
         "compare", help="flatness Nominal/Approximate/Exact against CasADi NMPC, side by side"
     )
-    cmp.add_argument("--vehicles", type=int, default=4, help="number of vehicles N (default 4)")
-    cmp.add_argument("--columns", type=int, default=1, help="columns C (default 1)")
+    cmp.add_argument("--vehicles", type=int, help="number of vehicles N (default 4)")
+    cmp.add_argument("--columns", type=int, help="columns C (default 1)")
     cmp.add_argument("--horizon", type=int, default=30, help="NMPC horizon H [steps] (default 30)")
     cmp.add_argument("--solver", choices=("ipopt", "sqp-rti"), default="ipopt",
                      help="NMPC solver (default ipopt)")  # fmt: skip
-    cmp.add_argument("--duration", type=_finite, default=5.0, help="duration T [s] (default 5)")
+    cmp.add_argument("--duration", type=_finite, help="duration T [s] (default 5)")
+    add_setup_options(cmp)
     cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
     cmp.add_argument("--out", help="folder for compare.json and compare.png")
     cmp.add_argument("--json", action="store_true", help="print one JSON object on the last line")

@@ -27,10 +27,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError
+from .._setup import Setup
 from .._simulator import simulate as run_simulation
 from ..control import AgentView, FlatnessController, Observation
 from . import _simulation as crossing
 from ._scenario import Scenario
+from ._setups import FACTORY, scenario_of, scenario_setup
 
 #: Closed-loop scans timed per flatness controller (median and p95 over them).
 REPEATS = 21
@@ -71,11 +73,11 @@ class CompareSettings:
         )  # fmt: skip
 
 
-def _step_cost(ctl: FlatnessController, sc: Scenario, states: np.ndarray, repeats: int) -> Any:
+def _step_cost(ctl: FlatnessController, ref: Any, dt: float, states: np.ndarray,
+               repeats: int) -> Any:  # fmt: skip
     """ms per step of ``ctl.step`` inside one compiled scan over the run's own states."""
     if ctl.truth_orders:
         raise FlatswarmError("compare times the model measurement (no sensor derivatives)")
-    ref, dt = crossing.reference(sc), sc.dt
     Xs = jnp.asarray(states)
     K = Xs.shape[0]
 
@@ -98,11 +100,10 @@ def _step_cost(ctl: FlatnessController, sc: Scenario, states: np.ndarray, repeat
     return np.asarray(per)
 
 
-def _call_cost(sc: Scenario, X: np.ndarray, t: float, calls: int) -> np.ndarray:
+def _call_cost(ctl: FlatnessController, ref: Any, X: np.ndarray, t: float,
+               calls: int) -> np.ndarray:  # fmt: skip
     """ms of one vehicle's jitted calls from Python at state X: Λ^i and v^i from its members'
     states, then Ψ^i from their (z, v), as a vehicle's process calls them each tick."""
-    ctl = crossing.controller(sc)
-    ref = crossing.reference(sc)
     ids, masks = (np.asarray(a) for a in ctl.members(jnp.asarray(X)))
     m = ctl.model.m
 
@@ -113,7 +114,7 @@ def _call_cost(sc: Scenario, X: np.ndarray, t: float, calls: int) -> np.ndarray:
         return z, ctl.agent_virtual_input(z, Zr[i], Vr[i])
 
     control = jax.jit(ctl.agent_input)
-    n, tt = sc.vehicles, np.float64(t)
+    n, tt = ctl.model.n, np.float64(t)
     zv = [measure(np.int32(i), ids[i], masks[i], X[ids[i]], tt) for i in range(n)]
     Z = np.stack([np.asarray(z) for z, _ in zv])
     V = np.stack([np.asarray(v) for _, v in zv])
@@ -143,8 +144,36 @@ def _row(controller: str, model: str, res: Any, per_step: np.ndarray, per_call: 
     }
 
 
+def _flatness(setup: Setup, label: str, repeats: int) -> tuple[dict[str, Any], float]:
+    """One flatness row of a Setup: its closed loop, ms per step and per call; and its e_pos."""
+    ctl = setup.controller
+    if not isinstance(ctl, FlatnessController):
+        raise FlatswarmError(
+            f"compare times a FlatnessController; the Setup's is {type(ctl).__name__}"
+        )
+    res = run_simulation(setup.with_(channels=None), record=True)
+    assert res.states is not None
+    states = np.concatenate([np.asarray(setup.x0)[None], res.states[:-1]], axis=0)
+    per_step = _step_cost(ctl, setup.reference, setup.dt, states, repeats)
+    mid = len(states) // 2
+    per_call = _call_cost(ctl, setup.reference, states[mid], mid * setup.dt, CALLS)
+    return _row("flatness", label, res, per_step, per_call, 0, {}), res.e_pos
+
+
+def _crossing_of(setup: Setup) -> Scenario | None:
+    """The planar crossing a Setup was made from (the NMPC models planar quadrotors only)."""
+    src = setup.source
+    if src is None or src.factory != FACTORY or src.kwargs.get("system", "planar") != "planar":
+        return None
+    sc = scenario_of(**dict(src.kwargs))
+    return sc if isinstance(sc, Scenario) else None
+
+
 def compare(
-    settings: CompareSettings | None = None, *, log: Callable[[str], None] | None = None
+    settings: CompareSettings | None = None,
+    *,
+    setup: Setup | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run the five controllers (see module); ``{"rows": [...], "settings": {...}}``.
 
@@ -152,6 +181,11 @@ def compare(
     e_pos and e_max [m], ms_per_step_median / _p95, ms_per_call_median, solver_failures, the
     speed ratio against flatness Exact (``speed_ratio``: this row's ms per step over Exact's),
     and for NMPC the solve-time maximum and iteration counts.
+
+    ``setup``: a Setup (e.g. a user's factory) whose FlatnessController is timed in place of
+    the three crossing ones (its row's model is the Setup's name); the NMPC rows run too when
+    the Setup is a planar crossing (the baseline models planar quadrotors only), else they are
+    left out and ``settings["nmpc"]`` says why.
     """
     from ..baselines import NMPC, NMPCOptions
 
@@ -160,23 +194,22 @@ def compare(
     options = NMPCOptions(horizon=st.horizon, solver=st.solver)  # type: ignore[arg-type]
     rows: list[dict[str, Any]] = []
     wall0 = time.perf_counter()
-    for name in FLATNESS:
-        sc = st.scenario(name)
+    setups = (
+        {name: scenario_setup(st.scenario(name)) for name in FLATNESS}
+        if setup is None
+        else {setup.name: setup}
+    )
+    crossing_sc = st.scenario("exact") if setup is None else _crossing_of(setup)
+    for name, stp in setups.items():
         t0 = time.perf_counter()
-        run = crossing.simulate(sc, record=True, channels_on=False)
-        ctl = crossing.controller(sc)
-        states = np.concatenate(
-            [np.asarray(crossing.initial_state(sc))[None], run.states[:-1]], axis=0
-        )
-        per_step = _step_cost(ctl, sc, states, st.repeats)
-        mid = len(states) // 2
-        per_call = _call_cost(sc, states[mid], mid * sc.dt, CALLS)
-        rows.append(_row("flatness", name, run.result, per_step, per_call, 0, {}))
-        us = np.median(per_step) * 1e3
-        say(f"flatness {name:11s} e_pos {run.e_pos:.3g} m, {us:.1f} µs/step, "
+        row, e_pos = _flatness(stp, name, st.repeats)
+        rows.append(row)
+        us = row["ms_per_step_median"] * 1e3
+        say(f"flatness {name:11s} e_pos {e_pos:.3g}, {us:.1f} µs/step, "
             f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
-    for model in NMPC_MODELS:
-        sc = st.scenario("exact")
+    for model in NMPC_MODELS if crossing_sc is not None else ():
+        assert crossing_sc is not None
+        sc = crossing_sc.with_(controller="exact")
         plant = crossing.plant_network(sc)
         ref = crossing.reference(sc)
         t0 = time.perf_counter()
@@ -200,22 +233,30 @@ def compare(
         rows.append(_row("nmpc", model, res, ms, ms, fails, extra))
         say(f"nmpc {model:7s} e_pos {res.e_pos:.3g} m, {np.median(ms):.1f} ms/step, "
             f"{fails} failed solves, {time.perf_counter() - t0:.1f} s")  # fmt: skip
-    exact = next(r for r in rows if r["controller"] == "flatness" and r["model"] == "exact")
+    flat = [r for r in rows if r["controller"] == "flatness"]
+    exact = next((r for r in flat if r["model"] == "exact"), flat[0])
     for r in rows:
         r["speed_ratio"] = r["ms_per_step_median"] / exact["ms_per_step_median"]
-    nm = next(r for r in rows if r["controller"] == "nmpc" and r["model"] == "exact")
-    checks = {
-        "nmpc_exact_e_pos_below_1e-4": nm["e_pos"] <= NMPC_EXACT_MAX,
-        "flatness_exact_1000x_faster": nm["ms_per_step_median"]
-        >= SPEEDUP_MIN * exact["ms_per_step_median"],
-        "flatness_exact_error_within_10x": exact["e_pos"] <= ERROR_RATIO_MAX * nm["e_pos"],
-    }
+    nm = next((r for r in rows if r["controller"] == "nmpc" and r["model"] == "exact"), None)
+    checks = {}
+    if nm is not None and setup is None:
+        checks = {
+            "nmpc_exact_e_pos_below_1e-4": nm["e_pos"] <= NMPC_EXACT_MAX,
+            "flatness_exact_1000x_faster": nm["ms_per_step_median"]
+            >= SPEEDUP_MIN * exact["ms_per_step_median"],
+            "flatness_exact_error_within_10x": exact["e_pos"] <= ERROR_RATIO_MAX * nm["e_pos"],
+        }
+    first = next(iter(setups.values()))
     settings_out = {
-        "vehicles": st.vehicles, "columns": st.columns, "horizon": st.horizon,
-        "solver": st.solver, "duration": st.duration, "dt": st.scenario().dt,
-        "repeats": st.repeats, "calls": CALLS, "wall_s": time.perf_counter() - wall0,
+        "vehicles": first.n, "columns": st.columns if setup is None else None,
+        "horizon": st.horizon, "solver": st.solver, "duration": float(first.t1),
+        "dt": float(first.dt), "repeats": st.repeats, "calls": CALLS,
+        "wall_s": time.perf_counter() - wall0,
         "nmpc_weights": {k: getattr(options, k) for k in
                          ("w_pos", "w_vel", "w_Tddot", "w_tau", "terminal")},
+        "nmpc": "ran" if crossing_sc is not None else
+        "left out: the NMPC baseline models planar quadrotors only",
+        "setup": None if setup is None else setup.describe(),
     }  # fmt: skip
     return {"rows": rows, "settings": settings_out, "acceptance": checks}
 
@@ -234,7 +275,9 @@ def format_compare(result: dict[str, Any]) -> str:
     """The comparison as a text table."""
     s = result["settings"]
     lines = [
-        f"N = {s['vehicles']}, C = {s['columns']}, NMPC H = {s['horizon']} ({s['solver']}), "
+        f"N = {s['vehicles']}, C = {s['columns']}, NMPC H = {s['horizon']} ({s['solver']}"
+        + ("" if s.get("nmpc", "ran") == "ran" else f"; {s['nmpc']}")
+        + "), "
         f"{s['duration']:g} s at τ = {s['dt']:g} s",
         f"{'controller':10s} {'model':12s} {'e_pos [m]':>11s} {'e_max [m]':>11s} "
         f"{'ms/step med':>12s} {'p95':>10s} {'ms/call med':>12s} {'× exact':>9s} {'fails':>6s}",
@@ -261,7 +304,7 @@ def plot_compare(result: dict[str, Any], path: str | Path) -> Path:
     colours = {"nominal": "tab:red", "approximate": "tab:orange", "exact": "tab:green"}
     for r in result["rows"]:
         mark = "o" if r["controller"] == "flatness" else "s"
-        c = colours[r["model"]]
+        c = colours.get(r["model"], "tab:blue")
         label = f"{r['controller']} {r['model']}"
         ax.loglog(r["ms_per_step_median"], r["e_pos"], mark, color=c, ms=8, label=label)
         if r["controller"] == "flatness":
