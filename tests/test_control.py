@@ -209,3 +209,18 @@ def test_api_mistakes_get_one_clear_error() -> None:
     flat = fs.Coupling(pair=lambda xj, xi: jnp.zeros(8), structure="strong", name="flat")
     with pytest.raises(fs.ShapeError, match=r"flat: pair\(x_j, x_i\) must return shape \(r, m\)"):
         fs.Network(quad, n=2, coupling=flat)
+
+
+@pytest.mark.parametrize(
+    ("r", "m", "q", "rr"), [(4, 2, 100.0, 1.0), (2, 1, 1e-3, 1e3), (3, 3, 1e4, 0.5)]
+)
+def test_flat_lqr_gain_is_python_controls(r: int, m: int, q: float, rr: float) -> None:
+    """The SciPy Riccati gain is control.lqr's, bit for bit (python-control stays out of a
+    vehicle's process, which never draws)."""
+    import control
+
+    from flatswarm.control import brunovsky
+
+    A, B = brunovsky(r, m)
+    K, _, _ = control.lqr(A, B, q * np.eye(r * m), rr * np.eye(m))
+    np.testing.assert_array_equal(flat_lqr_gain(r, m, LQRWeights(q, rr)), np.asarray(K))

@@ -118,3 +118,21 @@ def test_the_graph_is_read() -> None:
     assert "flatswarm.runtime._program" in GRAPH["flatswarm.runtime._world"]
     assert any(d.startswith("flatswarm.runtime") for d in GRAPH["flatswarm"])  # lazy fly
     assert _layer("flatswarm.experiments._setups") == "experiments"
+
+
+def test_a_vehicle_process_imports_only_what_it_needs() -> None:
+    """A vehicle of the crossing scenario loads the core, control, its factory and Zenoh:
+    no plotting, no python-control, no CasADi, no progress bars."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, flatswarm.runtime._vehicle\n"
+        "from flatswarm import load_setup\n"
+        "load_setup('flatswarm.experiments:crossing_setup', vehicles=4, controller='exact')\n"
+        "print(sorted(m for m in ('matplotlib', 'control', 'casadi', 'PIL', 'tqdm')"
+        " if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -49,7 +49,8 @@ def test_the_scenario_setup_is_the_scenario() -> None:
 def test_digest_names_what_differs(platoon: fs.Setup) -> None:
     d = platoon.digest()
     assert set(d) == {"version", "shape", "x0", "plant", "controller", "reference", "source"}
-    assert all(len(v) == 16 for v in d.values())
+    assert all(set(v) == {"hash", "numbers"} for v in d.values())
+    assert json.loads(json.dumps(d)) == d  # it travels as JSON
     same = fs.load_setup(EXAMPLE, model="approximate", t1=1.0).digest()
     assert digest_mismatch(same, d) == []
     exact = fs.load_setup(EXAMPLE, model="exact", t1=1.0).digest()
@@ -58,8 +59,13 @@ def test_digest_names_what_differs(platoon: fs.Setup) -> None:
     assert digest_mismatch(longer, d) == ["shape", "reference", "source"]
     moved = platoon.with_(x0=np.asarray(platoon.x0) + 1e-6).digest()
     assert digest_mismatch(moved, d) == ["x0"]
-    # last bits that differ between hosts do not count (12 significant digits)
-    assert platoon.with_(x0=np.asarray(platoon.x0) * (1 + 1e-15)).digest() == d
+    # last bits that differ between processes do not count, nor does noise around zero
+    noisy = np.asarray(platoon.x0) * (1 + 1e-15) + 1e-17
+    assert digest_mismatch(platoon.with_(x0=noisy).digest(), d) == []
+    heavier = fs.load_setup(EXAMPLE, model="approximate", t1=1.0)
+    P = {"mass": heavier.plant.params["mass"] * (1 + 1e-7)}
+    plant = fs.Network(heavier.plant.subsystem, n=5, coupling=heavier.plant.coupling, params=P)
+    assert digest_mismatch(heavier.with_(plant=plant).digest(), d) == ["plant"]
 
 
 @pytest.mark.parametrize(

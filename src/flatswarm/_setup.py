@@ -36,8 +36,10 @@ Reference = Callable[[Array], ReferenceValue]
 Channel = Callable[[JointState, JointInput], Array]
 #: Largest number of steps one run may take (a guard against a duration or dt typed wrong).
 MAX_STEPS = 10_000_000
-#: Significant digits of the floats a digest hashes: equal on hosts whose last bits differ.
-DIGEST_DIGITS = 12
+#: Relative and absolute tolerance of a digest's float fingerprints: far above the last-bit
+#: differences of one computation under other XLA settings, far below any parameter change.
+DIGEST_RTOL = 1e-9
+DIGEST_ATOL = 1e-12
 #: Reference instants a digest samples, as fractions of t1.
 DIGEST_TIMES = (0.0, 0.25, 0.5, 1.0)
 
@@ -200,15 +202,20 @@ class Setup:
     def with_(self, **changes: Any) -> Setup:
         return replace(self, **changes)
 
-    def digest(self) -> dict[str, str]:
-        """Short hashes of what the run is made of, part by part: two processes that built the
-        same Setup agree on every part, and a part that differs names what differs.
+    def digest(self) -> dict[str, dict[str, Any]]:
+        """What the run is made of, part by part: two processes that built the same Setup agree
+        on every part (:func:`digest_mismatch`), and a part that differs names what differs.
 
         Parts: ``version`` (flatswarm's), ``shape`` (N, r, m, steps, dt), ``x0``, ``plant`` (its
         coupling's name and the per-subsystem parameters), ``controller`` (its type, its model's
         coupling and parameters, its gain), ``reference`` (sampled at ``DIGEST_TIMES`` of t1),
         ``source`` (the factory's keyword arguments, not its path, which differs by host).
-        Floats are hashed to ``DIGEST_DIGITS`` significant digits.
+
+        Each part is ``{"hash": ..., "numbers": [...]}``: a hash of everything exact (names,
+        shapes, integers, strings) and, for each float array, a fingerprint (its norm and two
+        fixed random projections) compared to ``DIGEST_RTOL``. Processes whose XLA differs in
+        threads or vector width compute the same floats to the last bits, not beyond; a rounded
+        hash would still split on a value that straddles a rounding boundary.
         """
         from . import __version__
 
@@ -219,20 +226,20 @@ class Setup:
         parts: dict[str, Any] = {
             "version": __version__,
             "shape": [self.n, self.r, self.m, self.steps, repr(float(self.dt)), self.tracked],
-            "x0": _floats(self.x0),
-            "plant": [_coupling_name(self.plant), _floats(self.plant.params)],
+            "x0": self.x0,
+            "plant": [_coupling_name(self.plant), self.plant.params],
             "controller": [
                 type(ctl).__name__,
                 None if model is None else _coupling_name(model),
-                None if model is None else _floats(model.params),
-                _floats(getattr(ctl, "K", None)),
+                None if model is None else model.params,
+                getattr(ctl, "K", None),
                 type(getattr(ctl, "meas", None)).__name__,
-                _floats(_meas_numbers(getattr(ctl, "meas", None))),
+                _meas_numbers(getattr(ctl, "meas", None)),
             ],
-            "reference": _floats(refs),
+            "reference": refs,
             "source": None if self.source is None else _jsonable(dict(self.source.kwargs)),
         }
-        return {k: _hash(v) for k, v in parts.items()}
+        return {k: _fingerprint(v) for k, v in parts.items()}
 
     def describe(self) -> dict[str, Any]:
         """What a result's JSON says of its Setup: name, shape, source and digest."""
@@ -249,10 +256,26 @@ class Setup:
         }
 
 
-def digest_mismatch(mine: Mapping[str, str], theirs: Mapping[str, str]) -> list[str]:
-    """The parts on which two digests differ (in the order of ``theirs``)."""
+def digest_mismatch(mine: Mapping[str, Any], theirs: Mapping[str, Any]) -> list[str]:
+    """The parts on which two digests differ (in the order of ``theirs``): another hash, or a
+    fingerprint number off by more than ``DIGEST_RTOL`` of its array's scale."""
     keys = list(theirs) + [k for k in mine if k not in theirs]
-    return [k for k in keys if mine.get(k) != theirs.get(k)]
+    return [k for k in keys if not _same(mine.get(k), theirs.get(k))]
+
+
+def _same(a: Any, b: Any) -> bool:
+    if not isinstance(a, Mapping) or not isinstance(b, Mapping):
+        return False
+    if a.get("hash") != b.get("hash"):
+        return False
+    x, y = a.get("numbers"), b.get("numbers")
+    if not isinstance(x, list) or not isinstance(y, list) or len(x) != len(y):
+        return False
+    for (nx, *px), (ny, *py) in zip(x, y, strict=True):
+        tol = DIGEST_RTOL * max(abs(nx), abs(ny)) + DIGEST_ATOL
+        if abs(nx - ny) > tol or any(abs(p - q) > 2 * tol for p, q in zip(px, py, strict=True)):
+            return False
+    return True
 
 
 def _kind(v: Any) -> str:
@@ -272,18 +295,25 @@ def _meas_numbers(meas: Any) -> list[float]:
     return out
 
 
-def _floats(tree: Any) -> list[Any]:
-    """Every leaf of a pytree as rounded decimal text, with its shape."""
-    out: list[Any] = []
-    for leaf in jax.tree_util.tree_leaves(tree):
-        a = np.asarray(leaf)
-        if a.dtype.kind in "fc":
-            txt = np.format_float_scientific
-            vals = [txt(float(x), DIGEST_DIGITS - 1, unique=False) for x in a.reshape(-1).real]
+def _fingerprint(part: Any) -> dict[str, Any]:
+    """A digest part: the hash of its exact content and each float array's fingerprint."""
+    exact: list[Any] = []
+    numbers: list[list[float]] = []
+    leaves, treedef = jax.tree_util.tree_flatten(part, is_leaf=lambda v: v is None)
+    for leaf in leaves:
+        a = np.asarray(leaf) if leaf is not None else None
+        if a is not None and a.dtype.kind in "fc" and a.size:
+            v = a.real.astype(np.float64).reshape(-1)
+            # fixed weights of unit rows: a projection moves by at most the norm's change
+            W = np.random.default_rng(v.size).standard_normal((2, v.size))
+            W /= np.linalg.norm(W, axis=1, keepdims=True)
+            numbers.append([float(np.linalg.norm(v)), *(float(p) for p in W @ v)])
+            exact.append(["f", list(a.shape)])
+        elif a is not None and a.dtype.kind in "biu":
+            exact.append(["i", list(a.shape), a.reshape(-1).tolist()])
         else:
-            vals = [str(x) for x in a.reshape(-1)]
-        out.append([list(a.shape), vals])
-    return out
+            exact.append(leaf if isinstance(leaf, (str, int, bool, type(None))) else str(leaf))
+    return {"hash": _hash([str(treedef), exact]), "numbers": numbers}
 
 
 def _jsonable(v: Any) -> Any:

@@ -44,14 +44,17 @@ class LQRWeights:
 
 
 def flat_lqr_gain(r: int, m: int, weights: LQRWeights | None = None) -> np.ndarray:
-    """Optimal gain K (m, r m) for the Brunovsky chain, from ``control.lqr``."""
-    import control  # here, not at import: python-control costs a vehicle's process a second
+    """Optimal gain K = R⁻¹ Bᵀ X (m, r m) for the Brunovsky chain, X from SciPy's continuous
+    Riccati solver: bit for bit what ``control.lqr`` returns without slycot (tested), without
+    importing python-control, which drags matplotlib into a vehicle's process."""
+    from scipy.linalg import solve_continuous_are
 
     w = weights or LQRWeights()
     A, B = brunovsky(r, m)
+    Q, R = w.q * np.eye(r * m), w.r * np.eye(m)
     try:
-        K, _, _ = control.lqr(A, B, w.q * np.eye(r * m), w.r * np.eye(m))
-    except Exception as exc:  # python-control raises several types for a failed Riccati solve
+        K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, Q, R))
+    except Exception as exc:  # LinAlgError or ValueError from a failed Riccati solve
         raise FlatswarmError(
             f"LQR weights q={w.q:g}, r={w.r:g} give no stabilizing gain for r={r}, m={m}: {exc}"
         ) from None

@@ -2,7 +2,8 @@
 what goes beyond them: the NMPC comparison, the gain and robustness studies, overtaking in
 altitude, and 3D quadrotors."""
 
-from ._compare import CompareSettings, compare, format_compare, plot_compare
+from typing import Any
+
 from ._crossing3d import (
     Crossing3DResult,
     Scenario3D,
@@ -11,10 +12,6 @@ from ._crossing3d import (
     simulate3d,
     table3d,
 )
-from ._gains import format_gains, plot_gains, run_gains
-from ._overtake import OVERTAKE, format_overtake, overtake_figures, run_overtake
-from ._reproduce import PAPER_TABLE, acceptance, reproduce
-from ._robustness import format_robustness, plot_robustness, run_robustness
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
 from ._setups import crossing_setup, scenario_of, scenario_setup
 from ._simulation import (
@@ -28,6 +25,27 @@ from ._simulation import (
     simulate,
     simulate_cutoffs,
 )
+
+# The studies and the figures import matplotlib and tqdm: loaded on first use, so that a vehicle
+# whose factory is a scenario (``crossing_setup``) imports neither.
+_LAZY = {
+    "_compare": ("CompareSettings", "compare", "format_compare", "plot_compare"),
+    "_gains": ("format_gains", "plot_gains", "run_gains"),
+    "_overtake": ("OVERTAKE", "format_overtake", "overtake_figures", "run_overtake"),
+    "_reproduce": ("PAPER_TABLE", "acceptance", "reproduce"),
+    "_robustness": ("format_robustness", "plot_robustness", "run_robustness"),
+}
+_WHERE = {name: mod for mod, names in _LAZY.items() for name in names}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'flatswarm.experiments' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+
 
 __all__ = [
     "CONTROLLERS",
