@@ -579,7 +579,7 @@ def _version() -> str:
     return __version__
 
 
-def refusal(mine: dict[str, str], info: dict[str, Any]) -> str | None:
+def refusal(mine: dict[str, Any], info: dict[str, Any]) -> str | None:
     """Why a vehicle whose Setup has digest ``mine`` must not fly the world's flight ``info``
     (None: it may)."""
     theirs = info.get("digest") or {}
