@@ -26,6 +26,7 @@ from typing import Any
 
 from .._setup import Setup
 from ._options import FlightOptions, default_cache_dir
+from ._program import check_setup
 from ._transport import connect_to
 from ._world import FlightResult, WorldHooks, _World, run_world, wait_roster
 
@@ -129,6 +130,7 @@ def fly(
         FlightError: start-up failed (the failed vehicles are named, every child is killed),
             or the world left the valid region (with the summary so far).
     """
+    check_setup(setup)  # before anything reads it
     opt = options or FlightOptions()
     say = progress or (lambda s: None)
     work = Path(tempfile.mkdtemp(prefix="flatswarm-fly-"))
