@@ -4,20 +4,26 @@ For N = 4, 8, 16 in 4 layers of N/4 columns (the same layer density: each vehicl
 neighbours), exact and approximate, lockstep, T = 2 s (200 ticks): ticks per second, tick
 latency p50/p99 (world's measurement out → last input in), bytes and messages per vehicle-tick
 (as received, every kind), start-up time, and the CPU a vehicle and the world spend per tick.
-Then real time: approximate N = 4 at ``--rate 100`` for T = 5 s (p99 tick and missed deadlines).
+Then real time: one column of N = 10 at ``--rate 100`` for T = 10 s, exact and approximate (p99
+tick and missed deadlines); N = 32 approximate in lockstep (ticks per second and the peak
+resident memory of a vehicle and of the world); approximate N = 4 at ``--rate 100`` for T = 5 s.
 And the vectorized simulator on the same scenarios (``simulate --json``, its loop's µs per
 vehicle-step), so the table prints the runtime's per-tick cost as a ratio of the simulator's.
 
-Acceptance (runtime issue): N = 4, --rate 100, approximate: p99 tick ≤ 10 ms and no missed
-deadline over 5 s; N = 16 lockstep ≥ 50 ticks per second; approximate bytes per vehicle-tick do
-not grow from N = 4 to N = 16. The last is checked on hovering stacks (``--speed 0``), where every
-vehicle keeps the same neighbours: in the crossing, each vehicle passes under all C columns of
-the other layers, so its communication set grows with C in ``simulate`` too; there the check is
-that fly's (z, v) messages per vehicle-tick equal simulate's communication set (within 10 %).
+Acceptance (runtime issues): N = 16 approximate lockstep ≥ 100 ticks per second; N = 10 at
+``--rate 100``, exact and approximate: no missed deadline and p99 tick ≤ 10 ms; N = 32
+approximate flies to its end; N = 4, --rate 100, approximate: p99 tick ≤ 10 ms and no missed
+deadline; approximate bytes per vehicle-tick do not grow from N = 4 to N = 16. The last is
+checked on hovering stacks (``--speed 0``), where every vehicle keeps the same neighbours: in the
+crossing, each vehicle passes under all C columns of the other layers, so its communication set
+grows with C in ``simulate`` too; there the check is that fly's (z, v) messages per vehicle-tick
+equal simulate's communication set (within 10 %).
 
-Run: ``.venv/bin/python benchmarks/bench_runtime.py [--quick] [--repeat R]`` (quick: N = 3
-approximate for 0.5 s, no rate run). Each point is a fresh ``fly`` command; with ``--repeat``
-the median of R runs is printed. Writes ``benchmarks/results/runtime.json`` (not with --quick).
+Run: ``.venv/bin/python benchmarks/bench_runtime.py [--quick] [--repeat R] [--goals]`` (quick:
+N = 3 approximate for 0.5 s, no rate run; goals: only the three goal points, each run R times
+side by side, with every run's figures printed). Each point is a fresh ``fly`` command; with
+``--repeat`` the median of R runs is printed (and the spread: min and max). Writes
+``benchmarks/results/runtime.json`` (not with --quick).
 """
 
 from __future__ import annotations
@@ -33,10 +39,12 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def fly(n: int, controller: str, duration: float, *extra: str) -> dict[str, Any]:
+def fly(n: int, controller: str, duration: float, *extra: str, columns: int | None = None
+        ) -> dict[str, Any]:  # fmt: skip
+    cols = max(1, n // 4) if columns is None else columns
     cmd = [
         sys.executable, "-m", "flatswarm", "fly", "--vehicles", str(n),
-        "--columns", str(max(1, n // 4)), "--controller", controller,
+        "--columns", str(cols), "--controller", controller,
         "--duration", str(duration), "--json", "--quiet", *extra,
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
@@ -59,10 +67,86 @@ def simulate(n: int, controller: str, duration: float, *extra: str) -> tuple[flo
     return float(d["us_per_vehicle_step"]), float(d["messages_per_step"]) / n
 
 
-def median_run(repeat: int, *args: Any) -> dict[str, Any]:
-    runs = [fly(*args) for _ in range(repeat)]
+def median_run(repeat: int, *args: Any, **kw: Any) -> dict[str, Any]:
+    runs = [fly(*args, **kw) for _ in range(repeat)]
     runs.sort(key=lambda r: r["ticks_per_s"])
     return runs[len(runs) // 2]
+
+
+def load() -> float:
+    """The machine's 1-minute load average (the runs share it with whatever else runs)."""
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def brief(r: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one run that the goals are about."""
+    lat, w = r["tick_latency_ms"], r["world"]
+    return {
+        "ticks_per_s": r["ticks_per_s"], "ticks": r["ticks"], "p50_ms": lat["p50"],
+        "p99_ms": lat["p99"], "missed_deadlines": r["missed_deadlines"],
+        "vehicle_cpu_ms_per_tick": r["vehicle_cpu_ms_per_tick"]["mean"],
+        "world_cpu_ms_per_tick": w["cpu_ms_per_tick"], "vehicle_phases_ms": r["vehicle_phases_ms"],
+        "vehicle_rss_mib": r["vehicle_rss_mib"]["max"], "world_rss_mib": w.get("rss_mib"),
+        "lockstep_complete": r["lockstep_complete"], "dead": len(r["dead"]),
+    }  # fmt: skip
+
+
+def spread(runs: list[dict[str, Any]], key: str) -> dict[str, float | None]:
+    vals = [x[key] for x in runs if x[key] is not None]
+    if not vals:
+        return {"median": None, "min": None, "max": None}
+    return {"median": statistics.median(vals), "min": min(vals), "max": max(vals)}
+
+
+#: The goal points: (name, N, controller, duration, extra fly arguments, columns).
+GOALS: list[tuple[str, int, str, float, tuple[str, ...], int | None]] = [
+    ("n16_approximate_lockstep", 16, "approximate", 2.0, (), 4),
+    ("n10_exact_rate100", 10, "exact", 10.0, ("--rate", "100"), 1),
+    ("n10_approximate_rate100", 10, "approximate", 10.0, ("--rate", "100"), 1),
+    ("n32_approximate_lockstep", 32, "approximate", 2.0, (), 4),
+]
+
+
+def goals(repeat: int) -> dict[str, Any]:
+    """Each goal point ``repeat`` times, the points interleaved (round after round), so that
+    the machine's load falls on all of them alike."""
+    runs: dict[str, list[dict[str, Any]]] = {g[0]: [] for g in GOALS}
+    for k in range(repeat):
+        for name, n, controller, duration, extra, cols in GOALS:
+            before = load()
+            x = brief(fly(n, controller, duration, *extra, columns=cols))
+            x["load_before"] = before
+            runs[name].append(x)
+            print(f"round {k + 1} {name}: " + json.dumps(
+                {key: (round(v, 2) if isinstance(v, float) else v) for key, v in x.items()}
+            ), flush=True)  # fmt: skip
+    out: dict[str, Any] = {}
+    for name, xs in runs.items():
+        out[name] = {
+            "runs": xs,
+            **{key: spread(xs, key) for key in ("ticks_per_s", "p99_ms", "missed_deadlines",
+                                                "vehicle_cpu_ms_per_tick", "vehicle_rss_mib",
+                                                "world_rss_mib")},
+        }  # fmt: skip
+    t16 = out["n16_approximate_lockstep"]["ticks_per_s"]["median"]
+    out["acceptance"] = {
+        "n16_median_ge_100_ticks_per_s": t16 is not None and t16 >= 100.0,
+        **{
+            f"{name}_no_missed_and_p99_le_10ms_every_run": all(
+                x["missed_deadlines"] == 0 and x["p99_ms"] is not None and x["p99_ms"] <= 10.0
+                for x in out[name]["runs"]
+            )
+            for name in ("n10_exact_rate100", "n10_approximate_rate100")
+        },
+        "n32_flies_to_the_end_every_run": all(
+            x["ticks"] == 200 and x["dead"] == 0 for x in out["n32_approximate_lockstep"]["runs"]
+        ),
+    }
+    out["median_of"] = repeat
+    return out
 
 
 def row(
@@ -96,7 +180,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N = 3 approximate, 0.5 s (smoke test)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per point (median printed)")
+    ap.add_argument("--goals", action="store_true", help="only the goal points, --repeat times")
     args = ap.parse_args()
+    if args.goals:
+        res = goals(args.repeat)
+        print("== goals: median [min, max] over", args.repeat, "runs")
+        for name, _, _, _, _, _ in GOALS:
+            g = res[name]
+            print(name, {k: g[k] for k in ("ticks_per_s", "p99_ms", "missed_deadlines",
+                                           "vehicle_rss_mib", "world_rss_mib")})  # fmt: skip
+        for k, v in res["acceptance"].items():
+            print(f"{k}: {'pass' if v else 'FAIL'}")
+        out = ROOT / "benchmarks" / "results" / "runtime_goals.json"
+        out.write_text(json.dumps(res, indent=1))
+        print(f"wrote {out.relative_to(ROOT)}")
+        return
     sizes = [3] if args.quick else [4, 8, 16]
     controllers = ["approximate"] if args.quick else ["approximate", "exact"]
     duration = 0.5 if args.quick else 2.0
@@ -155,11 +253,14 @@ def main() -> None:
         result["hover"] = hover
         print("== approximate, hovering stacks (--speed 0), T = 1 s: bytes per vehicle-tick")
         print(json.dumps(hover))
+        print("== goal points (N = 16 lockstep, N = 10 at --rate 100, N = 32 lockstep)")
+        result["goals"] = goals(args.repeat)
         by = {(x["controller"], x["n"]): x for x in rows}
         acc = {
+            **result["goals"]["acceptance"],
             "rate100_p99_le_10ms": rt["tick_latency_ms"]["p99"] <= 10.0,
             "rate100_no_missed": rt["missed_deadlines"] == 0,
-            "n16_ge_50_ticks_per_s": by[("approximate", 16)]["ticks_per_s"] >= 50.0,
+            "n16_ge_100_ticks_per_s": by[("approximate", 16)]["ticks_per_s"] >= 100.0,
             "approx_bytes_flat_4_to_16_hover": hover[16]["bytes_per_vehicle_tick"]
             <= hover[4]["bytes_per_vehicle_tick"] * 1.05,
             "approx_bytes_follow_comm_set_crossing": all(

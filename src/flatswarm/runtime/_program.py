@@ -41,8 +41,8 @@ MAX_VEHICLES = 4096
 
 
 #: Resident memory of one vehicle process (JAX, Zenoh and the compiled per-agent functions),
-#: measured at 255–320 MiB; the launcher adds about 450 MiB.
-VEHICLE_BYTES = 320 * 2**20
+#: measured at 400–440 MiB peak in flight (N = 16 and 32); the launcher adds about 450 MiB.
+VEHICLE_BYTES = 440 * 2**20
 LAUNCHER_BYTES = 512 * 2**20
 
 
@@ -185,14 +185,15 @@ class Program:
         Zr, Vr = self.setup.reference(t)
         return Zr[i], Vr[i]
 
-    def measure_model(self, i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> tuple[Any, Any]:
-        """(z^i, v^i) from the members' states xs (K, r, m) (its Λ-information set)."""
+    def measure_model(self, i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> Any:
+        """(z^i, v^i) from the members' states xs (K, r, m) (its Λ-information set), as one
+        (r·m + m,) array: z^i flattened, then v^i (the body of the (z, v) message)."""
 
-        def f(i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> tuple[Any, Any]:
+        def f(i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> Any:
             view = AgentView(i, ids, mask, xs, jnp.zeros((xs.shape[0], self.m)))
             z = self.ctl.agent_flat_state(view)
             zr, vr = self._ref(i, t)
-            return z, self.ctl.agent_virtual_input(z, zr, vr)
+            return jnp.concatenate([z.ravel(), self.ctl.agent_virtual_input(z, zr, vr)])
 
         return self._cached("measure_model", f)(i, ids, mask, xs, t)
 
@@ -207,19 +208,20 @@ class Program:
         n = self.r - self.q + 1
         return jnp.concatenate([top[None], jnp.zeros((n - 1, self.m))], 0)
 
-    def measure_sensor(self, i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any, Any]:
-        """(z^i, v^i, next observer estimate) from the measured derivatives truth (q, m)."""
+    def measure_sensor(self, i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any]:
+        """((z^i, v^i) as in :meth:`measure_model`, next observer estimate) from the measured
+        derivatives truth (q, m)."""
         obs_model = self._observer()
         dt = self.dt
 
-        def f(i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any, Any]:
+        def f(i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any]:
             obs = Observation(jnp.zeros((1, self.r, self.m)), truth[None])
             st = ObserverState(xi[None])
             z = obs_model.flat_state(st, obs, lambda X: X)[0]
             zr, vr = self._ref(i, t)
             v = self.ctl.agent_virtual_input(z, zr, vr)
             nxt = obs_model.update(st, obs, v[None], dt).xi[0]
-            return z, v, nxt
+            return jnp.concatenate([z.ravel(), v]), nxt
 
         return self._cached("measure_sensor", f)(i, truth, xi, t)
 
@@ -295,24 +297,29 @@ class Program:
         """One world tick, fused into one compiled call: X after one period under U held
         (``simulate``'s plant step; with ``everyone`` False the dead are removed: their coupling
         vanishes and their state is frozen), its checks (N, 3) (finite, in the coupling's
-        domain, in the region), the tracking errors (N,) and the next :meth:`world_view`."""
+        domain, in the region), the tracking errors (N,) and the next :meth:`world_view`, as
+        read-only numpy arrays."""
         name = "world_tick" if everyone else "world_tick_alive"
-        step, checks = plant_step(self.plant, self.dt), plant_checks(self.plant)
-        track = self.setup.tracked
+        fn = self._jit.get(name)
+        if fn is None:
+            step, checks = plant_step(self.plant, self.dt), plant_checks(self.plant)
+            track = self.setup.tracked
 
-        def f(X: Any, U: Any, alive: Any, k: Any) -> dict[str, Any]:
-            Xn = step(X, U, None, None if everyone else alive)
-            gap = Xn[:, 0] - self.setup.reference((k + 1) * self.dt)[0][:, 0]
-            if track is not None:
-                gap = gap[:, jnp.asarray(track)]
-            ids, counts = self._members(Xn, alive)
-            return {
-                "X": Xn, "checks": jnp.stack(checks(Xn, U), axis=1),
-                "errors": jnp.linalg.norm(gap, axis=-1),
-                "ids": ids, "counts": counts, "truth": self._truth(Xn),
-            }  # fmt: skip
+            def f(X: Any, U: Any, alive: Any, k: Any) -> dict[str, Any]:
+                Xn = step(X, U, None, None if everyone else alive)
+                gap = Xn[:, 0] - self.setup.reference((k + 1) * self.dt)[0][:, 0]
+                if track is not None:
+                    gap = gap[:, jnp.asarray(track)]
+                ids, counts = self._members(Xn, alive)
+                return {
+                    "X": Xn, "checks": jnp.stack(checks(Xn, U), axis=1),
+                    "errors": jnp.linalg.norm(gap, axis=-1),
+                    "ids": ids, "counts": counts, "truth": self._truth(Xn),
+                }  # fmt: skip
 
-        return jax.device_get(self._cached(name, f)(X, U, alive, np.int32(k)))
+            fn = self._cached(name, f)
+        # each output as a numpy view of its buffer (jax.device_get costs 7x more here)
+        return {key: np.asarray(val) for key, val in fn(X, U, alive, np.int32(k)).items()}
 
     def failure_text(self, checks: np.ndarray, i: int, t: float) -> str:
         """What a failed world check means, in the Setup's own words (its region and domain

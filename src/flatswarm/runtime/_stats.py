@@ -18,10 +18,11 @@ class Counters:
         self.c: dict[str, dict[str, Any]] = {
             k.key: {**{f: 0 for f in self.FIELDS}, "rejected_by": {}} for k in Kind
         }
+        self._of = {k: self.c[k.key] for k in Kind}  # by Kind, without its name per call
 
     def add(self, kind: Kind, what: str, nbytes: int = 0) -> None:
         with self._lock:
-            d = self.c[kind.key]
+            d = self._of[kind]
             d[what] += 1
             if what == "sent":
                 d["bytes_sent"] += nbytes
@@ -31,14 +32,19 @@ class Counters:
     def add_many(self, kind: Kind, what: str, count: int, nbytes_each: int) -> None:
         """``count`` messages of ``nbytes_each`` bytes."""
         with self._lock:
-            d = self.c[kind.key]
+            d = self._of[kind]
             d[what] += count
             d["bytes_sent" if what == "sent" else "bytes_received"] += count * nbytes_each
+
+    def add_bytes(self, kind: Kind, what: str, nbytes: int) -> None:
+        """``nbytes`` more bytes sent (``what`` "sent") or received, no message more."""
+        with self._lock:
+            self._of[kind]["bytes_sent" if what == "sent" else "bytes_received"] += nbytes
 
     def reject(self, kind: Kind, reason: str, nbytes: int) -> None:
         assert reason in REJECT_REASONS
         with self._lock:
-            d = self.c[kind.key]
+            d = self._of[kind]
             d["rejected"] += 1
             d["bytes_received"] += nbytes
             d["rejected_by"][reason] = d["rejected_by"].get(reason, 0) + 1
@@ -71,3 +77,14 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
         return 1e3 * v[min(len(v) - 1, round(p * (len(v) - 1)))]
 
     return {"p50": at(0.5), "p99": at(0.99), "max": 1e3 * v[-1]}
+
+
+def peak_rss_mib() -> float | None:
+    """This process's peak resident memory [MiB] (Linux's ru_maxrss; None where there is
+    none)."""
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except (ImportError, OSError):
+        return None

@@ -6,10 +6,13 @@ off, explicit listen and connect endpoints. The launcher listens; every vehicle 
 talk directly). For larger N the launcher opens its session as a router and the vehicles connect
 as clients: one hub instead of a full mesh of N² links.
 
+The per-tick subscriptions are called back on the Zenoh thread that receives the message
+(:func:`direct`), each such thread keeping its Python thread state between calls.
+
 Keys (``<vehicle>`` is the vehicle the data is about, ``world`` for the world):
 
-* ``flatswarm/<run>/<i>/meas``  world → i: its measurement and member list, per tick;
-* ``flatswarm/<run>/<i>/mocap`` world → i: its members' states (``model`` measurement);
+* ``flatswarm/<run>/<i>/meas``  world → i: its measurement and member list, per tick, followed
+  in the same put by the ``mocap`` record of its members' states (``model`` measurement);
 * ``flatswarm/<run>/<i>/zv``    i → neighbours: (z^i, v^i); also a queryable of the latest;
 * ``flatswarm/<run>/<i>/u``     i → world: u^i;
 * ``flatswarm/<run>/<i>/alive`` liveliness token of vehicle i (``world/alive`` of the world);
@@ -22,6 +25,7 @@ import functools
 import json
 import re
 import socket
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -138,6 +142,37 @@ def publisher(session: Any, key_expr: str) -> Any:
     import zenoh
 
     return session.declare_publisher(key_expr, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def direct(fn: Callable[[Any], Any]) -> Any:
+    """A Zenoh callback run on the Zenoh thread that receives the message, not handed to a
+    Python thread of its own (one thread wake-up less per message).
+
+    Each such thread keeps its Python thread state from its first call on: without it, every
+    call would create and destroy one (PyGILState_Ensure on a thread Python does not know),
+    which costs more than the callback itself."""
+    import zenoh
+
+    def call(arg: Any) -> Any:
+        if threading.get_ident() not in _PINNED:
+            _pin_thread_state()
+        return fn(arg)
+
+    return zenoh.handlers.Callback(call, indirect=False)
+
+
+#: Zenoh threads whose Python thread state is kept (see :func:`direct`).
+_PINNED: set[int] = set()
+
+
+def _pin_thread_state() -> None:
+    """Keep this (foreign) thread's Python thread state alive between callbacks: one more
+    PyGILState_Ensure, never released, so the state's count never drops to zero (the GIL is
+    still released after each callback by its own Ensure/Release pair)."""
+    import ctypes
+
+    ctypes.pythonapi.PyGILState_Ensure()
+    _PINNED.add(threading.get_ident())
 
 
 def guarded(fn: Callable[..., None]) -> Callable[..., None]:

@@ -1,14 +1,15 @@
 """One vehicle's process: Algorithm 1 over Zenoh.
 
 Per tick k: take its measurement (and, for the ``model`` measurement, its members' states from
-the motion-capture feed ``mocap``), form z^i and v^i, publish (z^i, v^i), gather the (z^j, v^j)
-of its members, compute u^i = Ψ^i and publish it to the world.
+the motion-capture record ``mocap`` that comes in the same put), form z^i and v^i, publish
+(z^i, v^i), gather the (z^j, v^j) of its members, compute u^i = Ψ^i and publish it to the world.
 
 Members come from the world's measurement message: the world plays the vehicle's neighbour
 sensor (its model's in-neighbours at the current state). A vehicle subscribes to each member's
-(z, v) key when it first appears, and, because a subscription declared late can miss a message
-already sent, asks that member's queryable for its latest (z, v) once. Members whose liveliness
-token is gone are dropped from the information set.
+(z, v) key when it first appears (once its own (z, v) of the tick is out), and, because a
+subscription declared late can miss a message already sent, asks that member's queryable for
+its latest (z, v) at once, and again, with backoff, while it is missing. Members whose
+liveliness token is gone are dropped from the information set.
 
 Missing data: a member whose (z, v) for tick k has not arrived by the wait bound (lockstep:
 half the tick timeout; real time: 60 % of the period after the measurement), was dropped by
@@ -33,17 +34,21 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import os
 import signal
 import sys
 import threading
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._transport import guarded, publisher, vehicle_id
+from ._messages import Kind, Rejected
+from ._stats import peak_rss_mib
+from ._transport import direct, guarded, publisher, vehicle_id
 
 #: Lockstep: a fresh member's (z, v) is asked of its queryable after this wait [s].
 QUERY_AFTER_S = 0.02
@@ -96,15 +101,19 @@ class Vehicle:
         self.parent = spec.get("parent")
         self.prog = Program(setup, int(spec["K"]))
         self.lay = self.prog.layouts
+        self.codec = msg.Codec(self.lay, self.rh, self.n)
         self.want_mocap = self.prog.q == 0 and self.prog.coupled
-        self.delayed = float(spec["options"]["delay_ms"]) > 0
+        self.delay_s = float(spec["options"]["delay_ms"]) / 1e3
+        self.delayed = self.delay_s > 0
+        self.loss, self.seed = float(self.opt["loss"]), int(self.opt["seed"])
+        self.steps = self.prog.steps
         self.need: set[int] = set()  # members whose (z, v) the main loop still waits for
         self.msg = msg
         self.counters = Counters()
         self.cv = threading.Condition()
         self.current = -1  # the tick being computed
-        self.meas: dict[int, Any] = {}
-        self.mocap: dict[int, Any] = {}
+        # tick -> (x, truth, member ids, (mocap ids, mocap states) or None): complete ones only
+        self.meas: dict[int, tuple[Any, ...]] = {}
         # j -> its last few (tick, z, v, available at), oldest first (several are in flight
         # when --delay exceeds a period)
         self.zv: dict[int, list[tuple[int, np.ndarray, np.ndarray, float]]] = {}
@@ -128,67 +137,79 @@ class Vehicle:
         self.counters.reject(kind, reason, nbytes)
 
     @guarded
-    def _world_msg(self, kind: Any, sample: Any) -> None:
-        from ._transport import payload
-
-        data = payload(sample)
+    def _world_msg(self, sample: Any) -> None:
+        """A measurement: the ``meas`` record and, for the ``model`` measurement of a coupled
+        model, the ``mocap`` record after it in the same put; each is checked (and counted)
+        as its own message."""
+        codec = self.codec
+        data = sample.payload.to_bytes()
+        size = codec.meas_size
+        head = data[:size] if self.want_mocap else data
         try:
-            rec = self.msg.decode(
-                self.lay, kind, data, run=self.rh, senders=(self.msg.WORLD,),
-                expect_sender=None, n=self.n,
-            )  # fmt: skip
-        except self.msg.Rejected as exc:
-            self._reject(kind, exc.reason, len(data))
+            tick, x, truth, _, ids = codec.meas(head)
+        except Rejected as exc:
+            self._reject(Kind.MEAS, exc.reason, len(data))
             return
-        tick = int(rec["tick"])
-        with self.cv:
-            if tick <= self.current or tick >= self.prog.steps:
-                self._reject(kind, "tick", len(data))
+        mocap = None
+        if self.want_mocap:
+            tail = data[size:]
+            try:
+                mtick, mids, mx = codec.mocap(tail)
+            except Rejected as exc:
+                self.counters.add(Kind.MEAS, "received", size)
+                self._reject(Kind.MOCAP, exc.reason, len(tail))
                 return
-            (self.meas if kind is self.msg.Kind.MEAS else self.mocap)[tick] = rec
-            self.counters.add(kind, "received", len(data))
-            if tick in self.meas and (not self.want_mocap or tick in self.mocap):
-                self.cv.notify_all()  # wake the main loop once per tick, not per message
+            mocap = (mids, mx)
+        with self.cv:
+            if tick <= self.current or tick >= self.steps:
+                self._reject(Kind.MEAS, "tick", size)
+                if mocap is not None:
+                    self._reject(Kind.MOCAP, "tick", len(data) - size)
+                return
+            if mocap is not None and mtick != tick:
+                self.counters.add(Kind.MEAS, "received", size)
+                self._reject(Kind.MOCAP, "tick", len(data) - size)
+                return
+            self.meas[tick] = (x, truth, ids, mocap)
+            self.counters.add(Kind.MEAS, "received", size)
+            if mocap is not None:
+                self.counters.add(Kind.MOCAP, "received", len(data) - size)
+            self.cv.notify_all()  # wake the main loop once per tick, not per message
 
     @guarded
-    def _zv(self, sample: Any) -> None:
-        from ._transport import payload
-
-        Kind = self.msg.Kind
-        data = payload(sample)
-        parts = str(sample.key_expr).split("/")
-        j = vehicle_id(parts[2], self.n) if len(parts) == 4 else -1
+    def _zv(self, j: int, sample: Any) -> None:
+        """Member j's (z, v) (its subscription or a query's reply for its key)."""
+        data = sample.payload.to_bytes()
         try:
-            rec = self.msg.decode(
-                self.lay, Kind.ZV, data, run=self.rh, senders=range(self.n), expect_sender=j,
-                n=self.n,
-            )  # fmt: skip
-        except self.msg.Rejected as exc:
+            tick, z, v = self.codec.zv(data, j)
+        except Rejected as exc:
             self._reject(Kind.ZV, exc.reason, len(data))
             return
-        tick = int(rec["tick"])
         with self.cv:
-            if tick > self.current + KEPT_PER_MEMBER or tick >= self.prog.steps:
+            if tick > self.current + KEPT_PER_MEMBER or tick >= self.steps:
                 self._reject(Kind.ZV, "tick", len(data))
                 return
-            if (j, tick) in self.dropped:
+            if self.dropped and (j, tick) in self.dropped:
                 return  # a second copy (a query's reply) of a message already dropped
-            if lost(int(self.opt["seed"]), self.i, j, tick, float(self.opt["loss"])):
+            if self.loss > 0 and lost(self.seed, self.i, j, tick, self.loss):
                 self.dropped.add((j, tick))
                 self.counters.add(Kind.ZV, "dropped", len(data))
                 self._satisfied(j, tick)
                 return
-            kept = self.zv.setdefault(j, [])
-            if any(e[0] == tick for e in kept):
+            kept = self.zv.get(j)
+            if kept is None:
+                kept = self.zv[j] = []
+            if kept and kept[-1][0] >= tick and any(e[0] == tick for e in kept):
                 return  # a duplicate (subscription and query both delivered it)
             self.counters.add(Kind.ZV, "received", len(data))
-            avail = time.monotonic() + float(self.opt["delay_ms"]) / 1e3
-            z, v = np.array(rec["z"]), np.array(rec["v"])
             if tick < self.current:
                 self.counters.add(Kind.ZV, "late")
-            kept.append((tick, z, v, avail))
-            kept.sort(key=lambda e: e[0])
-            del kept[:-KEPT_PER_MEMBER]
+            # z, v view the received bytes (read-only): copied into the slots when used
+            kept.append((tick, z, v, time.monotonic() + self.delay_s))
+            if len(kept) > 1 and kept[-2][0] > tick:
+                kept.sort(key=_tick_of)
+            if len(kept) > KEPT_PER_MEMBER:
+                del kept[:-KEPT_PER_MEMBER]
             if not self.delayed:
                 self._satisfied(j, tick)
 
@@ -220,17 +241,14 @@ class Vehicle:
 
     @guarded
     def _stop(self, sample: Any) -> None:
-        from ._transport import payload
-
-        data = payload(sample)
+        data = sample.payload.to_bytes()
         try:
-            self.msg.decode(self.lay, self.msg.Kind.STOP, data, run=self.rh,
-                            senders=(self.msg.WORLD,), expect_sender=None, n=self.n)  # fmt: skip
-        except self.msg.Rejected as exc:
-            self._reject(self.msg.Kind.STOP, exc.reason, len(data))
+            self.codec.stop(data)
+        except Rejected as exc:
+            self._reject(Kind.STOP, exc.reason, len(data))
             return
         with self.cv:
-            self.counters.add(self.msg.Kind.STOP, "received", len(data))
+            self.counters.add(Kind.STOP, "received", len(data))
             self.stop = True
             self.cv.notify_all()
 
@@ -245,24 +263,35 @@ class Vehicle:
             query.reply(query.key_expr, data)
 
     # -- main loop ------------------------------------------------------------------------
-    def _subscribe(self, session: Any, members: list[int], tick: int) -> None:
+    def subscribe_zv(self, session: Any, j: int) -> Any:
+        """A subscription to member j's (z, v), called back on Zenoh's receiving thread."""
         from ._transport import key
 
+        return session.declare_subscriber(key(self.run, j, "zv"), direct(partial(self._zv, j)))
+
+    def _subscribe(self, session: Any, members: list[int], tick: int) -> list[int]:
+        """Subscribe to the members not yet subscribed (returned), drop those gone for more
+        than UNSUBSCRIBE_AFTER ticks."""
+        last = self.last_member
+        fresh = []
         for j in members:
-            self.last_member[j] = tick
+            last[j] = tick
             if j != self.i and j not in self.subs:
-                self.subs[j] = session.declare_subscriber(key(self.run, j, "zv"), self._zv)
-        for j in [j for j, t in self.last_member.items() if tick - t > UNSUBSCRIBE_AFTER]:
-            sub = self.subs.pop(j, None)
-            if sub is not None:
-                sub.undeclare()
-            del self.last_member[j]
+                self.subs[j] = self.subscribe_zv(session, j)
+                fresh.append(j)
+        if len(last) > len(members):
+            for j in [j for j, t in last.items() if tick - t > UNSUBSCRIBE_AFTER]:
+                sub = self.subs.pop(j, None)
+                if sub is not None:
+                    sub.undeclare()
+                del last[j]
+        return fresh
 
     def _ask(self, session: Any, j: int) -> None:
         from ._transport import key
 
         self.events["queries"] += 1
-        session.get(key(self.run, j, "zv"), self._reply, timeout=1.0)
+        session.get(key(self.run, j, "zv"), direct(partial(self._reply, j)), timeout=1.0)
 
     def greet(self, session: Any, members: list[int]) -> None:
         """Wait (bounded by the spec's deadline) until each member's ``hello`` answers."""
@@ -277,20 +306,18 @@ class Vehicle:
                 time.sleep(0.05)
 
     @guarded
-    def _reply(self, reply: Any) -> None:
+    def _reply(self, j: int, reply: Any) -> None:
         ok = getattr(reply, "ok", None)
         if ok is not None:
-            self._zv(ok)
+            self._zv(j, ok)
 
     def _wait_world(self, deadline: float) -> int | None:
         """The next tick's measurement (and mocap), or None when the run is over."""
-        want_mocap = self.want_mocap
         with self.cv:
             while True:
                 # the newest complete measurement: one lost in transit must not stall us
-                ready = [k for k in self.meas if not want_mocap or k in self.mocap]
-                if ready:
-                    return max(ready)
+                if self.meas:
+                    return max(self.meas)
                 if self.stop or (self.world_seen and not self.world_alive):
                     return None
                 if time.monotonic() > deadline or self._orphaned():
@@ -314,8 +341,8 @@ class Vehicle:
     def run_loop(self, session: Any) -> int:
         from ._transport import key
 
-        Kind, enc = self.msg.Kind, self.msg.encode
-        p, i, lay = self.prog, self.i, self.lay
+        codec = self.codec
+        p, i = self.prog, self.i
         pub_zv = publisher(session, key(self.run, i, "zv"))
         pub_u = publisher(session, key(self.run, i, "u"))
         rate = self.opt["rate"]
@@ -323,67 +350,77 @@ class Vehicle:
         hold = self.opt["on_missing"] == "hold"
         end = time.monotonic() + float(self.spec["deadline_s"])
         xi = None
-        K, r, m = p.K, p.r, p.m
+        K, r, m, rm = p.K, p.r, p.m, p.r * p.m
+        coupled, dt = p.coupled, p.dt
+        me = np.int32(i)
+        pad_ids = np.full(K, i, np.int32)  # the slots' padding: itself, masked out
+        only_me = np.zeros(K, bool)
+        only_me[0] = True
+        monotonic = time.monotonic
+        compute, phases, counters = self.compute, self.phases, self.counters
         cpu0 = None
         # No collector pauses inside a tick: what start-up made is frozen, young garbage is
         # collected every GC_EVERY ticks, between ticks.
         gc.freeze()
         gc.disable()
         while True:
-            if len(self.compute) % GC_EVERY == GC_EVERY - 1:
+            if len(compute) % GC_EVERY == GC_EVERY - 1:
                 gc.collect(0)
             tick = self._wait_world(end)
             if tick is None:
                 break
-            t0 = time.monotonic()
+            t0 = monotonic()
             if cpu0 is None:
                 cpu0 = time.process_time()
             with self.cv:
                 self.current = tick
-                meas = self.meas.pop(tick)
-                mocap = self.mocap.pop(tick, None)
-                for old in [k for k in self.meas if k < tick]:
-                    del self.meas[old]
-                for old in [k for k in self.mocap if k < tick]:
-                    del self.mocap[old]
-                self.dropped = {d for d in self.dropped if d[1] >= tick - 1}
-                dead = set(self.dead)
-            count = int(meas["count"])
-            ids = np.array(meas["ids"], np.int32)
-            members = [int(j) for j in ids[:count] if int(j) == i or int(j) not in dead]
-            if p.coupled:
-                self._subscribe(session, members, tick)
-            t = np.float64(tick * p.dt)
+                x, truth, ids, mocap = self.meas.pop(tick)
+                if self.meas:
+                    for old in [k for k in self.meas if k < tick]:
+                        del self.meas[old]
+                if self.dropped:
+                    self.dropped = {d for d in self.dropped if d[1] >= tick - 1}
+                dead = set(self.dead) if self.dead else None
+            members = ids  # the count member ids, itself first
+            if dead is not None:
+                members = [j for j in members if j == i or j not in dead]
+            t = np.float64(tick * dt)
             if p.q:
-                truth = np.array(meas["truth"])
                 if xi is None:
                     xi = p.observer_init(truth)
-                z, v, xi_next = p.measure_sensor(np.int32(i), truth, xi, t)
+                zv, xi_next = p.measure_sensor(me, truth, xi, t)
             else:
                 # Λ^i from the members' states of the motion-capture feed; padding: itself
-                xs = np.broadcast_to(np.array(meas["x"]), (K, r, m)).copy()
-                lam_ids = np.full(K, i, np.int32)
-                mask = np.zeros(K, bool)
-                mask[0] = True
+                xs = np.empty((K, r, m))
+                xs[:] = x
+                lam_ids, mask = pad_ids.copy(), only_me.copy()
                 if mocap is not None:
-                    c = int(mocap["count"])
-                    xs[:c], lam_ids[:c], mask[:c] = mocap["x"], mocap["ids"], True
-                z, v = p.measure_model(np.int32(i), lam_ids, mask, xs, t)
-            z, v = np.asarray(z), np.asarray(v)
-            zs = np.broadcast_to(z, (K, r, m)).copy()
-            vs = np.broadcast_to(v, (K, m)).copy()
-            slot_ids = np.full(K, i, np.int32)
-            slot_mask = np.zeros(K, bool)
-            slot_ids[0], slot_mask[0] = i, True
-            if p.coupled:
-                self.phases.append(time.monotonic() - t0)
-                data = enc(lay, Kind.ZV, self.rh, i, tick, z=z, v=v)
+                    c = len(mocap[0])
+                    xs[:c], lam_ids[:c], mask[:c] = mocap[1], mocap[0], True
+                zv = p.measure_model(me, lam_ids, mask, xs, t)
+            zv = np.asarray(zv)  # (z^i, v^i) flattened: the (z, v) message's body
+            z, v = zv[:rm].reshape(r, m), zv[rm:]
+            zs = np.empty((K, r, m))
+            zs[:] = z
+            vs = np.empty((K, m))
+            vs[:] = v
+            slot_ids, slot_mask = pad_ids.copy(), only_me.copy()
+            if coupled:
+                phases.append(monotonic() - t0)
+                data = codec.encode_zv(i, tick, zv)
                 self.latest_zv = data
                 pub_zv.put(data)
-                self.counters.add(Kind.ZV, "sent", len(data))
+                counters.add(Kind.ZV, "sent", len(data))
+                # New members are subscribed once our own (z, v) is out (a declaration takes a
+                # millisecond or more). A subscription declared now may miss a message its
+                # member has already sent (before the declaration reached it): ask a new
+                # member's queryable at once (and, as for any member still missing, again after
+                # QUERY_AFTER_S).
+                for j in self._subscribe(session, members, tick):
+                    self._ask(session, j)
                 others = [j for j in members if j != i]
                 got = self._gather(session, others, tick, t0 + wait_bound)
-                self.phases.append(time.monotonic() - t0)
+                phases.append(monotonic() - t0)
                 s = 1
                 for j in others:
                     val = got.get(j)
@@ -396,17 +433,17 @@ class Vehicle:
                     slot_ids[s], slot_mask[s] = j, True
                     zs[s], vs[s] = val
                     s += 1
-            u = np.asarray(p.control(np.int32(i), slot_ids, slot_mask, zs, vs))
+            u = np.asarray(p.control(me, slot_ids, slot_mask, zs, vs))
             if p.q:
                 xi = xi_next
-            if not np.all(np.isfinite(u)):
+            if not all(map(math.isfinite, u.tolist())):
                 self.events["nonfinite_u"] += 1
-                self.compute.append(time.monotonic() - t0)
+                compute.append(monotonic() - t0)
                 continue  # never send a NaN: the world holds this vehicle's last input
-            data = enc(lay, Kind.U, self.rh, i, tick, u=u)
+            data = codec.encode_u(i, tick, u)
             pub_u.put(data)
-            self.counters.add(Kind.U, "sent", len(data))
-            self.compute.append(time.monotonic() - t0)
+            counters.add(Kind.U, "sent", len(data))
+            compute.append(monotonic() - t0)
         if cpu0 is not None:
             self.cpu_s = time.process_time() - cpu0
         return 0
@@ -416,14 +453,15 @@ class Vehicle:
     ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """The members' (z, v) of ``tick`` that arrive by ``until`` (monotonic time)."""
         got: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if not others:
+            return got
         backoff = QUERY_AFTER_S
         asked_at = time.monotonic() + backoff
         pending = set(others)
         with self.cv:
-            self.need = set(pending)
-            for j in others:
-                if self._entry(j, tick) is not None or (j, tick) in self.dropped:
-                    self.need.discard(j)
+            self.need = {
+                j for j in others if self._entry(j, tick) is None and (j, tick) not in self.dropped
+            }
             while pending:
                 now = time.monotonic()
                 soonest = until
@@ -455,14 +493,15 @@ class Vehicle:
                     asked_at = now + backoff
                 if self.need or self.delayed:
                     self.cv.wait(max(1e-4, min(soonest, asked_at, until) - now))
-            now = time.monotonic()
-            for j in pending:
-                if self._entry(j, tick) is not None:
-                    self.counters.add(self.msg.Kind.ZV, "late")  # arrived, but delayed past us
-                # hold keeps the freshest value that has arrived, even one that came late
-                ready = [e for e in self.zv.get(j, []) if e[3] <= now]
-                if ready and (j not in self.held or self.held[j][0] < ready[-1][0]):
-                    self.held[j] = ready[-1][:3]
+            if pending:
+                now = time.monotonic()
+                for j in pending:
+                    if self._entry(j, tick) is not None:
+                        self.counters.add(Kind.ZV, "late")  # arrived, delayed past us
+                    # hold keeps the freshest value that has arrived, even one that came late
+                    ready = [e for e in self.zv.get(j, []) if e[3] <= now]
+                    if ready and (j not in self.held or self.held[j][0] < ready[-1][0]):
+                        self.held[j] = ready[-1][:3]
         return got
 
     def _entry(self, j: int, tick: int) -> tuple[int, np.ndarray, np.ndarray, float] | None:
@@ -470,6 +509,10 @@ class Vehicle:
             if e[0] == tick:
                 return e
         return None
+
+
+def _tick_of(entry: tuple[Any, ...]) -> int:
+    return int(entry[0])
 
 
 def configure_cache(cache_dir: str) -> None:
@@ -577,10 +620,9 @@ def _fly(session: Any, spec: dict[str, Any], i: int, setup: Any, warm_flag: str 
     if warm_flag:  # the compilation cache is filled: the launcher starts the others now
         Path(warm_flag).touch()
     run = spec["run"]
-    session.declare_subscriber(key(run, i, "meas"), lambda s: veh._world_msg(veh.msg.Kind.MEAS, s))
-    session.declare_subscriber(
-        key(run, i, "mocap"), lambda s: veh._world_msg(veh.msg.Kind.MOCAP, s)
-    )
+    # the measurement (with the mocap record in the same put) and the members' (z, v) are
+    # called back on Zenoh's receiving thread: no hand-over to a Python thread per message
+    session.declare_subscriber(key(run, i, "meas"), direct(veh._world_msg))
     session.declare_subscriber(key(run, "world", "stop"), veh._stop)
     session.declare_subscriber(key(run, "world", "kill"), veh._kill)
     session.declare_queryable(key(run, i, "zv"), veh._query)
@@ -589,7 +631,7 @@ def _fly(session: Any, spec: dict[str, Any], i: int, setup: Any, warm_flag: str 
     # Members of tick 0, subscribed before this vehicle says it is ready.
     first = [j for j in spec.get("initial_members", {}).get(str(i), []) if j != i]
     for j in first:
-        veh.subs[j] = session.declare_subscriber(key(run, j, "zv"), veh._zv)
+        veh.subs[j] = veh.subscribe_zv(session, j)
         veh.last_member[j] = 0
     # Ready only once every initial member answers: its reply comes over the link our
     # subscriptions went out on, so its publications of tick 0 will reach us.
@@ -600,22 +642,12 @@ def _fly(session: Any, spec: dict[str, Any], i: int, setup: Any, warm_flag: str 
         "vehicle": i, "counters": veh.counters.snapshot(),
         "events": {**veh.events, "callback_errors": getattr(veh, "callback_errors", 0)},
         "compute_s": veh.compute, "phases": veh.phases,
-        "cpu_s": veh.cpu_s, "ticks": len(veh.compute), "rss_mib": _rss_mib(),
+        "cpu_s": veh.cpu_s, "ticks": len(veh.compute), "rss_mib": peak_rss_mib(),
     }  # fmt: skip
     session.put(key(run, i, "report"), json.dumps(report).encode())
     time.sleep(0.1)  # the report leaves before the token goes
     token.undeclare()
     return code
-
-
-def _rss_mib() -> float | None:
-    """This process's peak resident memory [MiB] (Linux)."""
-    try:
-        import resource
-
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    except (ImportError, OSError):
-        return None
 
 
 def main(argv: list[str]) -> int:

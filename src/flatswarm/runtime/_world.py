@@ -36,11 +36,12 @@ from .._setup import Setup, digest_mismatch
 from . import _messages as msg
 from ._options import SHUTDOWN_GRACE_S, FlightOptions
 from ._program import Program, check_memory, check_setup, member_capacity
-from ._stats import Counters, merge, percentiles
+from ._stats import Counters, merge, peak_rss_mib, percentiles
 from ._transport import (
     ROUTER_ABOVE,
     check_endpoint,
     check_run_id,
+    direct,
     free_endpoint,
     guarded,
     key,
@@ -122,20 +123,22 @@ class _World:
         self.session, self.run, self.prog = session, run, prog
         self.rh = msg.run_hash(run)
         self.lay = prog.layouts
+        self.codec = msg.Codec(self.lay, self.rh, prog.n)
         self.n = prog.n
+        self.mocap = prog.q == 0 and prog.coupled  # the model measurement of a coupled model
         self.counters = Counters()
         self.cv = threading.Condition()
         self.current = -1
         self.U = np.zeros((self.n, prog.m))
         self.arrived = np.zeros(self.n, bool)
         self.expect = np.ones(self.n, bool)  # the armed vehicles, whose inputs a tick waits for
+        self.waiting = self.n  # inputs of the tick still to come (at most)
         self.last_arrival = 0.0
         self.up: set[int] = set()
         self.gone: dict[int, float] = {}
         self.pub_meas = [publisher(session, key(run, i, "meas")) for i in range(self.n)]
-        self.pub_mocap = [publisher(session, key(run, i, "mocap")) for i in range(self.n)]
         self.pub_stop = publisher(session, key(run, "world", "stop"))
-        self.sub_u = session.declare_subscriber(key(run, "*", "u"), self._u)
+        self.sub_u = session.declare_subscriber(key(run, "*", "u"), direct(self._u))
         self.sub_alive = session.liveliness().declare_subscriber(
             key(run, "*", "alive"), self._alive, history=True
         )
@@ -186,16 +189,14 @@ class _World:
 
     @guarded
     def _u(self, sample: Any) -> None:
-        data = payload(sample)
+        data = sample.payload.to_bytes()
         parts = str(sample.key_expr).split("/")
         j = vehicle_id(parts[2], self.n) if len(parts) == 4 else -1
         try:
-            rec = msg.decode(self.lay, msg.Kind.U, data, run=self.rh, senders=range(self.n),
-                             expect_sender=j, n=self.n)  # fmt: skip
+            tick, u = self.codec.u(data, j)
         except msg.Rejected as exc:
             self.counters.reject(msg.Kind.U, exc.reason, len(data))
             return
-        tick = int(rec["tick"])
         with self.cv:
             if tick < self.current:
                 self.counters.add(msg.Kind.U, "received", len(data))
@@ -205,10 +206,11 @@ class _World:
                 self.counters.reject(msg.Kind.U, "tick", len(data))
                 return
             self.counters.add(msg.Kind.U, "received", len(data))
-            self.U[j] = rec["u"]
+            self.U[j] = u
             self.arrived[j] = True
+            self.waiting -= 1
             self.last_arrival = time.monotonic()
-            if np.all(self.arrived[self.expect]):
+            if self.waiting <= 0 and np.all(self.arrived[self.expect]):
                 self.cv.notify_all()  # once per tick, when the last input is in
 
     @guarded
@@ -228,28 +230,43 @@ class _World:
 
     def publish(self, tick: int, X: np.ndarray, truth: np.ndarray | None, ids: np.ndarray,
                 counts: np.ndarray, armed: np.ndarray) -> None:  # fmt: skip
-        """Every armed vehicle's measurement (and mocap) of ``tick``, encoded in one batch."""
+        """Every armed vehicle's measurement of ``tick``, encoded in one batch, with (for the
+        ``model`` measurement of a coupled model) its ``mocap`` record in the same put."""
         lay, K = self.lay, self.prog.K
         with self.cv:
             self.current = tick
             self.arrived[:] = False
             self.expect = armed.copy()
+            self.waiting = int(armed.sum())
+        # Fewest members first: a vehicle that reads no one else's (z, v) finishes first, and
+        # those that read many get their measurement once the (z, v) they wait for are coming.
         who = np.flatnonzero(armed)
+        who = who[np.argsort(counts[who], kind="stable")]
         meas = msg.batch(lay, msg.Kind.MEAS, self.rh, msg.WORLD, tick, len(who))
         meas["x"], meas["count"], meas["ids"] = X[who], np.minimum(counts[who], K), ids[who]
         if truth is not None:
             meas["truth"] = truth[who]
-        if self.prog.q == 0 and self.prog.coupled:
-            for i in who:
-                c = min(int(counts[i]), K)
-                data = msg.encode(lay, msg.Kind.MOCAP, self.rh, msg.WORLD, tick, count=c,
-                                  ids=ids[i, :c], x=X[ids[i, :c]])  # fmt: skip
-                self.pub_mocap[i].put(data)
-                self.counters.add(msg.Kind.MOCAP, "sent", len(data))
         size = lay.size(msg.Kind.MEAS)
         buf = meas.tobytes()
-        for row, i in enumerate(who):
-            self.pub_meas[i].put(buf[row * size : (row + 1) * size])
+        if self.mocap:
+            # each mocap record as encode_mocap makes it: header, count, pad, the c ids, the
+            # c members' states
+            head = msg.header(msg.Kind.MOCAP, self.rh, msg.WORLD, tick)
+            cs = np.minimum(counts[who], K).tolist()
+            mids = np.ascontiguousarray(ids[who], "<i4")
+            states = np.ascontiguousarray(X[mids], "<f8")  # (len(who), K, r, m)
+            sent = 0
+            for row, i in enumerate(who.tolist()):
+                c = cs[row]
+                data = b"".join((buf[row * size : (row + 1) * size], head, msg.count_pad(c),
+                                 mids[row, :c].tobytes(), states[row, :c].tobytes()))  # fmt: skip
+                self.pub_meas[i].put(data)
+                sent += len(data) - size
+            self.counters.add_many(msg.Kind.MOCAP, "sent", len(who), 0)
+            self.counters.add_bytes(msg.Kind.MOCAP, "sent", sent)
+        else:
+            for row, i in enumerate(who.tolist()):
+                self.pub_meas[i].put(buf[row * size : (row + 1) * size])
         self.counters.add_many(msg.Kind.MEAS, "sent", len(who), size)
 
     def stop(self) -> None:
@@ -285,6 +302,8 @@ def _fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
     prof = {"publish": 0.0, "wait": 0.0, "step": 0.0}
     report_every = max(1, steps // 10)
     ticks = 0
+    polled = 0.0  # when the vehicles' processes were last polled (every POLL_S, across ticks)
+    exited: dict[int, int] = {}
     for k in range(steps):
         if k % 100 == 99:
             gc.collect(0)
@@ -311,8 +330,6 @@ def _fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
         t_w = time.monotonic()
         prof["publish"] += t_w - t_pub
         deadline = t_pub + opt.tick_timeout if period is None else start + period
-        polled = 0.0
-        exited: dict[int, int] = {}
         with world.cv:
             while True:
                 if time.monotonic() - polled > POLL_S:
@@ -321,6 +338,8 @@ def _fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
                     if a in exited or a in world.gone:
                         armed[a] = False
                         world.expect[a] = False
+                        if not world.arrived[a]:
+                            world.waiting -= 1
                         d = dead.setdefault(a, {"vehicle": a, "killed_at_s": None})
                         d["detected_at_s"] = tk
                         ref = killed_at.get(a)
@@ -677,6 +696,7 @@ def _summary(
         "wall_s": {"startup": startup, "run": run_s, "total": total},
         "world": {
             "cpu_ms_per_tick": 1e3 * body["world_cpu_s"] / max(ticks, 1),
+            "rss_mib": peak_rss_mib(),  # the world's process (under fly, the launcher's)
             **{f"{k}_ms_per_tick": 1e3 * v / max(ticks, 1) for k, v in body["world_s"].items()},
         },
     }
