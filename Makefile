@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.flatswarm-installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,nmpc]"
+	$(BIN)/python -m pip install --quiet -e ".[test,nmpc,runtime,plots]"
 	touch $(STAMP)
 
 reproduce: $(STAMP)

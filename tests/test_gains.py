@@ -172,3 +172,87 @@ def test_nmpc_weight_sweep_rows() -> None:
     e = [r["e_pos"] for r in rows]
     assert all(a > b for a, b in pairwise(e)) and e[0] > 5 * e[-1]
     assert all(a["e_max"] > b["e_max"] for a, b in pairwise(rows))
+
+
+# -- a Setup: the sweep on a user's factory ------------------------------------------------
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "your_own_network.py"
+#: The platoon of examples/your_own_network.py, shortened: its loop compiles in seconds.
+SETUP_T1 = 0.3
+
+
+@pytest.fixture(scope="module")
+def platoon() -> Any:
+    import flatswarm as fs
+
+    return fs.load_setup(f"{EXAMPLE}:setup", t1=SETUP_T1)
+
+
+@pytest.fixture(scope="module")
+def setup_sweep(platoon: Any) -> dict[str, Any]:
+    return run_gains(q_values=[1.0, 1e4], setup=platoon)
+
+
+def test_setup_sweep_equals_simulate(platoon: Any, setup_sweep: dict[str, Any]) -> None:
+    """The Setup's own q (the default gain, q = 100) is one row, and it is simulate(setup)."""
+    import flatswarm as fs
+
+    res = setup_sweep
+    assert res["settings"]["q_values"] == [1.0, PAPER_Q, 1e4]
+    assert res["settings"]["setup_q"] == PAPER_Q
+    assert [r["controller"] for r in res["rows"]] == [platoon.name] * 3
+    assert all(r["failed"] is None for r in res["rows"])
+    plain = fs.simulate(platoon)
+    row = _row(res, platoon.name, PAPER_Q)
+    assert row["e_pos"] == pytest.approx(plain.e_pos, rel=1e-12, abs=0)
+    assert row["e_max"] == pytest.approx(plain.e_max, rel=1e-12, abs=0)
+    # Stiffer gains track the weave better; the platoon's peaks are per input component.
+    e = [r["e_pos"] for r in res["rows"]]
+    assert e[0] > e[1] > e[2]
+    assert len(row["peak_u"]) == platoon.m and "peak_Tddot" not in row
+
+
+def test_setup_sweep_reports_why_no_nmpc(platoon: Any, setup_sweep: dict[str, Any]) -> None:
+    res = setup_sweep
+    assert res["nmpc_rows"] == [] and res["settings"]["nmpc"].startswith("left out")
+    assert res["settings"]["setup"]["source"]["kwargs"] == {"t1": SETUP_T1}
+    json.loads(json.dumps(res, allow_nan=False))
+    f = res["findings"]
+    assert f["paper_point"][platoon.name]["e_pos"] == _row(res, platoon.name, PAPER_Q)["e_pos"]
+    assert f["monotone_e_pos"] == {platoon.name: True} and f["failed"] == 0
+    text = format_gains(res)
+    assert platoon.name in text and "NMPC rows left out" in text
+
+
+def test_setup_sweep_refuses_a_bad_setup(platoon: Any) -> None:
+    from flatswarm.control import LossyLinks
+
+    lossy = platoon.with_(controller=LossyLinks(platoon.controller, 0.1, jax.random.PRNGKey(0)))
+    with pytest.raises(
+        FlatswarmError, match=r"Setup\.controller must be a FlatnessController"
+    ) as e:
+        run_gains(setup=lossy)
+    assert "LossyLinks" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(FlatswarmError, match="not both"):
+        run_gains(TINY, setup=platoon)
+    with pytest.raises(FlatswarmError, match="planar crossing only"):
+        run_gains(setup=platoon, nmpc=True)
+
+
+def test_cli_study_gains_setup(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatswarm.cli import main
+
+    args = ["study", "gains", "--setup", f"{EXAMPLE}:setup", "--set", "t1=1.0", "--q", "1e4"]
+    assert main([*args, "--json", "--quiet"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert isinstance(res, dict) and res["settings"]["duration"] == 1.0
+    assert [r["q"] for r in res["rows"]] == [PAPER_Q, 1e4]
+
+
+def test_cli_study_bad_setup_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    from flatswarm.cli import main
+
+    assert main(["study", "gains", "--setup", f"{EXAMPLE}:no_such_factory"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_factory" in err and "Traceback" not in err
+    assert main(["study", "robustness", "--set", "t1=1.0"]) == 2
+    assert "needs --setup" in capsys.readouterr().err

@@ -50,7 +50,7 @@ def _layer(mod: str) -> str:
     if len(parts) == 1:
         return "namespace"
     head = parts[1]
-    if head in ("cli", "_cli_flight", "__main__"):
+    if head in ("cli", "__main__"):
         return "cli"
     if head in SIMULATION:
         return "simulation"

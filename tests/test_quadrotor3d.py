@@ -12,13 +12,13 @@ import pytest
 from scipy import integrate
 
 import flatswarm as fs
-from flatswarm.experiments._crossing3d import (
-    Crossing3DResult,
-    Scenario3D,
+from flatswarm.experiments import (
+    CrossingResult,
+    Scenario,
     animate3d,
     plot3d,
-    reference3d,
-    simulate3d,
+    reference,
+    simulate,
 )
 from flatswarm.systems import downwash_force, load_quadrotor_params
 from flatswarm.systems._downwash3d import (
@@ -187,16 +187,19 @@ def test_bad_parameters_name_the_field(tmp_path: Path) -> None:
         downwash3d_coupling(mode="exactly")  # type: ignore[arg-type]
     with pytest.raises(fs.FlatswarmError, match="cutoff"):
         downwash3d_coupling(mode="approximate", cutoff=(-1.0, 2.0))
-    with pytest.raises(fs.FlatswarmError, match="'lane_spacing'"):
-        Scenario3D(lane_spacing=0.2)
+    with pytest.raises(fs.FlatswarmError, match="'column_spacing'"):
+        Scenario(system="quadrotor3d", column_spacing=0.2)
     with pytest.raises(fs.FlatswarmError, match="'dt'"):
-        Scenario3D(dt=0.03)
+        Scenario(system="quadrotor3d", dt=0.03)
     good = tmp_path / "s.toml"
-    good.write_text("[scenario]\nvehicles = 6\nper_layer = 3\ncutoff = [1.5, 2.0]\n")
-    assert Scenario3D.from_toml(good).cutoff == (1.5, 2.0)
-    good.write_text("vehicles = 6\nlanes = 3\n")
+    good.write_text(
+        '[scenario]\nsystem = "quadrotor3d"\nvehicles = 6\ncolumns = 3\ncutoff = [1.5, 2.0]\n'
+    )
+    sc = Scenario.from_toml(good)
+    assert sc.system == "quadrotor3d" and sc.cutoff == (1.5, 2.0) and sc.columns == 3
+    good.write_text('system = "quadrotor3d"\nvehicles = 6\nlanes = 3\n')
     with pytest.raises(fs.FlatswarmError, match=r"unknown field.*lanes"):
-        Scenario3D.from_toml(good)
+        Scenario.from_toml(good)
 
 
 # -- the network ----------------------------------------------------------------------------
@@ -238,8 +241,8 @@ def test_domain_and_order(exact3: fs.Network) -> None:
 def test_crossing_geometry_and_figures(tmp_path: Path) -> None:
     """Layers 1 m apart at right angles; at T/2 the lanes at ±0.5 m are directly over one
     another. The figures draw from any result (here a synthetic one, no simulation)."""
-    sc = Scenario3D()
-    ref = jax.jit(jax.vmap(reference3d(sc)))
+    sc = Scenario(system="quadrotor3d")
+    ref = jax.jit(jax.vmap(reference(sc)))
     Z, V = ref(jnp.array([2.0, 2.5, 3.0]))  # T/2 − 0.5 s, T/2, T/2 + 0.5 s
     p = np.asarray(Z[:, :, 0, :3])
     np.testing.assert_allclose(p[:, :, 2], [[2.0, 1.99, 1.0, 0.99]] * 3)
@@ -254,7 +257,7 @@ def test_crossing_geometry_and_figures(tmp_path: Path) -> None:
         t=t, outputs=y + 0.01, references=y, inputs=np.zeros((10, 4, 4)), dt=0.1,
         channels={"downwash": -0.1 * np.ones((10, 4))}, tracked=(0, 1, 2),
     )  # fmt: skip
-    run = Crossing3DResult(sc, res)
+    run = CrossingResult(sc, res)
     assert abs(run.e_pos - 0.01 * math.sqrt(3)) < 1e-12 and abs(run.yaw_error_max - 0.01) < 1e-12
     summary = run.summary()
     assert summary["e_pos"] == run.e_pos and summary["system"] == "quadrotor3d"
@@ -278,8 +281,8 @@ def test_approximate_network_validates() -> None:
 @pytest.mark.slow
 def test_crossing_short_orders_the_controllers() -> None:
     """N = 4 for 1 s (the layers meet at 0.5 s): Exact < Approximate < Nominal, Exact ≤ 1e-4."""
-    sc = Scenario3D(vehicles=4, duration=1.0)
-    runs = {c: simulate3d(sc.with_(controller=c)) for c in ("exact", "approximate", "nominal")}
+    sc = Scenario(system="quadrotor3d", vehicles=4, duration=1.0)
+    runs = {c: simulate(sc.with_(controller=c)) for c in ("exact", "approximate", "nominal")}
     e = {c: r.e_pos for c, r in runs.items()}
     assert e["exact"] < e["approximate"] < e["nominal"], e
     assert e["exact"] <= 1e-4, e
@@ -304,4 +307,4 @@ def test_cli_system_quadrotor3d(capsys: pytest.CaptureFixture[str]) -> None:
     for bad in (["--torque"], ["--measurement", "sensor"], ["--capacity", "8"]):
         assert main(["simulate", "--system", "quadrotor3d", *bad]) == 2
         err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and "not available with --system quadrotor3d" in err
+        assert len(err.splitlines()) == 1 and "not available with system 'quadrotor3d'" in err

@@ -13,7 +13,7 @@ import pytest
 import flatswarm as fs
 from flatswarm import CellList, FlatswarmError
 from flatswarm._neighbours import all_others
-from flatswarm.experiments._crossing3d import Scenario3D, simulate3d
+from flatswarm.experiments import Scenario, simulate
 from flatswarm.systems import (
     downwash3d_coupling,
     downwash3d_tail_bound,
@@ -186,9 +186,9 @@ def test_bad_scale_options_are_named() -> None:
         ("vehicles", 10**5 + 1, "'vehicles' must be an integer"),
     ):
         with pytest.raises(FlatswarmError, match=words):
-            Scenario3D(**{field: value})
+            Scenario(system="quadrotor3d", **{field: value})
     with pytest.raises(FlatswarmError, match="over all N² pairs, at most 512 vehicles"):
-        Scenario3D(vehicles=600, per_layer=20, plant_reach="all")
+        Scenario(system="quadrotor3d", vehicles=600, columns=20, plant_reach="all")
     with pytest.raises(FlatswarmError, match="reach must be two numbers"):
         downwash3d_coupling(P3, reach=(2.0,))  # type: ignore[arg-type]
     with pytest.raises(FlatswarmError, match="axes must be 3 distinct"):
@@ -198,9 +198,11 @@ def test_bad_scale_options_are_named() -> None:
 def test_crossing_above_the_all_pairs_size_runs_on_lists() -> None:
     """N = 300 (> 256): the plant truncated at the default reach and both sums on neighbour
     lists sized along the reference; no rerun, no overflow, and Exact still tracks."""
-    sc = Scenario3D(vehicles=300, per_layer=20, duration=0.1, nodes=16, controller="exact")
+    sc = Scenario(
+        system="quadrotor3d", vehicles=300, columns=20, duration=0.1, nodes=16, controller="exact"
+    )
     assert sc.reach() == (2.75, 4.75)
-    r = simulate3d(sc)
+    r = simulate(sc)
     s = r.summary()
     nb = s["neighbours"]
     assert "reach=2.75x4.75" in nb["plant"]["coupling"]
@@ -209,7 +211,7 @@ def test_crossing_above_the_all_pairs_size_runs_on_lists() -> None:
     assert s["reruns"] == 0 and r.e_pos < 1e-5 and r.yaw_error_max is not None
 
 
-@pytest.mark.slow  # three compiles; the lists in simulate3d are tested above in make test
+@pytest.mark.slow  # three compiles; the lists in simulate are tested above in make test
 def test_cli_plant_reach_and_ordering(capsys: pytest.CaptureFixture[str]) -> None:
     """``--plant-reach`` puts a small 3D run on lists, ``--ordering altitude`` reaches the
     couplings."""

@@ -271,3 +271,120 @@ def test_zero_noise_gives_the_golden_sensor_numbers() -> None:
         if r["sigma"] == 0.0:
             assert r["e_pos_median"] == pytest.approx(GOLDEN_SENSOR[r["controller"]], rel=1e-9)
             assert r["failures"] == 0 and r["seeds"] >= 64
+
+
+# -- a Setup: the study on a user's factory ------------------------------------------------
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "your_own_network.py"
+
+
+@pytest.fixture(scope="module")
+def platoon() -> Any:
+    import flatswarm as fs
+
+    return fs.load_setup(f"{EXAMPLE}:setup", t1=0.3)
+
+
+@pytest.fixture(scope="module")
+def platoon_study(platoon: Any) -> dict[str, Any]:
+    return run_robustness(setup=platoon, quick=True, seeds=3, sigmas=[0.0, 1e-2],
+                          losses=[0.0, 0.3])  # fmt: skip
+
+
+def _only(rows: list[dict[str, Any]], key: str, value: Any) -> dict[str, Any]:
+    (row,) = [r for r in rows if r[key] == value]
+    return row
+
+
+def test_setup_mismatch_rows(platoon: Any) -> None:
+    """Light: the mismatch axis alone. The unperturbed plant is simulate's run on every seed;
+    drawn masses change it, the controller keeping its model's."""
+    res = run_robustness(setup=platoon, seeds=2, axes=("mismatch",))
+    nominal = simulate(platoon).e_pos
+    clean = _only(res["mismatch"], "mismatch", "none")
+    assert clean["e_pos_q1"] == clean["e_pos_q3"] == pytest.approx(nominal, rel=1e-12, abs=0)
+    mass = _only(res["mismatch"], "mismatch", "mass")
+    assert abs(mass["e_pos_median"] / nominal - 1) > 0.1 and mass["failures"] == 0
+    assert res["noise"] == res["loss"] == [] and res["settings"]["measurement"] == {
+        "mismatch": ["setup"]
+    }
+
+
+@pytest.mark.slow
+def test_setup_study_clean_rows_are_the_nominal_run(
+    platoon: Any, platoon_study: dict[str, Any]
+) -> None:
+    """σ = 0, loss = 0 and the unperturbed plant are simulate's runs, on every seed."""
+    from flatswarm.experiments._robustness import noise_controller
+
+    res = platoon_study
+    nominal = simulate(platoon).e_pos
+    clean = _only(res["mismatch"], "mismatch", "none")
+    assert clean["e_pos_q1"] == clean["e_pos_q3"] == pytest.approx(nominal, rel=1e-12, abs=0)
+    no_loss = _only(res["loss"], "loss", 0.0)  # LossyLinks runs the per-agent Ψ
+    assert no_loss["e_pos_q1"] == no_loss["e_pos_q3"] == pytest.approx(nominal, rel=1e-9)
+    # The platoon measures by its model: the noise rows run a sensor of all r derivatives.
+    ctl, label = noise_controller(platoon)
+    assert label == "sensor" and isinstance(ctl.meas, AccelerometerObserver)
+    sensor = simulate(platoon.with_(controller=ctl)).e_pos
+    quiet = _only(res["noise"], "sigma", 0.0)
+    assert quiet["measurement"] == "sensor"
+    assert quiet["e_pos_q1"] == quiet["e_pos_q3"] == pytest.approx(sensor, rel=1e-12, abs=0)
+    assert all(r["failures"] == 0 for a in ("noise", "mismatch", "loss") for r in res[a])
+
+
+@pytest.mark.slow
+def test_setup_study_faults_change_the_run(platoon: Any, platoon_study: dict[str, Any]) -> None:
+    res = platoon_study
+    nominal = simulate(platoon).e_pos
+    mass = _only(res["mismatch"], "mismatch", "mass")  # the platoon's only named parameter
+    assert abs(mass["e_pos_median"] / nominal - 1) > 0.1 and mass["e_pos_q1"] < mass["e_pos_q3"]
+    noisy = _only(res["noise"], "sigma", 1e-2)
+    assert noisy["e_pos_median"] > 1.1 * nominal
+    s = res["settings"]
+    assert s["controllers"] == [platoon.name] and "scenario" not in s
+    assert s["grids"]["mismatch"] == ["none", "mass"] and "mass" in s["mismatch_note"]
+    assert s["mismatch_x0"].startswith("the perturbed plant's flat map")
+    assert platoon.name in format_robustness(res)
+    import json
+
+    json.loads(json.dumps(res, allow_nan=False))
+
+
+def test_mismatch_plan_names_and_fallback() -> None:
+    from types import SimpleNamespace
+
+    from flatswarm.experiments._robustness import ALL_FLOAT, MISMATCH_OTHER, mismatch_plan
+
+    quad = SimpleNamespace(params={"mass": jnp.ones(3), "inertia": jnp.ones(3)})
+    cases, ranges, _ = mismatch_plan(quad)  # type: ignore[arg-type]
+    assert list(cases) == ["none", "mass"] and cases["mass"] == (False, True)
+    assert ranges == (0.0, 0.1)
+    # No such names: every float leaf, the row label says so; integer leaves are left alone.
+    other = SimpleNamespace(params={"k": jnp.ones(3), "idx": jnp.arange(3)})
+    cases, ranges, note = mismatch_plan(other)  # type: ignore[arg-type]
+    assert list(cases) == ["none", ALL_FLOAT] and cases[ALL_FLOAT] == (False, True)
+    assert ranges == (0.0, MISMATCH_OTHER) and "every float leaf" in note
+    with pytest.raises(FlatswarmError, match=r"params\['mass'\] must be a float"):
+        mismatch_plan(SimpleNamespace(params={"mass": jnp.arange(3)}))  # type: ignore[arg-type]
+    with pytest.raises(FlatswarmError, match="params is empty"):
+        mismatch_plan(SimpleNamespace(params=None))  # type: ignore[arg-type]
+
+
+def test_setup_study_refuses_a_bad_setup(platoon: Any) -> None:
+    lossy = platoon.with_(controller=LossyLinks(platoon.controller, 0.1, KEY))
+    with pytest.raises(
+        FlatswarmError, match=r"Setup\.controller must be a FlatnessController"
+    ) as e:
+        run_robustness(setup=lossy, seeds=1)
+    assert "LossyLinks" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(FlatswarmError, match="not both"):
+        run_robustness(TINY, setup=platoon, seeds=1)
+    with pytest.raises(FlatswarmError, match="'controllers'"):
+        run_robustness(setup=platoon, seeds=1, controllers=("exact",))
+
+
+def test_setup_study_without_mismatch_reads_no_parameters(platoon: Any) -> None:
+    """Loss alone on a Setup: its parameters are not read, nor a mismatch grid made."""
+    res = run_robustness(setup=platoon, seeds=1, axes=("loss",), losses=[0.0])
+    assert res["mismatch"] == [] and res["settings"]["mismatch_x0"] is None
+    assert res["loss"][0]["e_pos_median"] == pytest.approx(simulate(platoon).e_pos, rel=1e-9)

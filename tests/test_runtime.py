@@ -159,7 +159,8 @@ def test_memory_is_checked_before_anything_starts() -> None:
     from flatswarm.runtime._program import check_memory
 
     check_memory(16, 500, available=24 * 2**30)
-    with pytest.raises(FlatswarmError, match=r"256 vehicle processes for 500 ticks need about 80"):
+    need = r"256 vehicle processes for 500 ticks need about 110.5 GiB \(440 MiB each\)"
+    with pytest.raises(FlatswarmError, match=need):
         check_memory(256, 500, available=24 * 2**30)
     with pytest.raises(FlatswarmError, match=r"16 vehicle processes for 10000000 ticks"):
         check_memory(16, 10**7, available=24 * 2**30)  # what the flight keeps counts too
@@ -368,6 +369,15 @@ def test_fly_cli_kill_exits_zero_and_reports(tmp_path: Path) -> None:
     assert [d["vehicle"] for d in obj["dead"]] == [1] and obj["ticks"] == 200
     assert (tmp_path / "flight.json").is_file() and (tmp_path / "trajectories.npz").is_file()
     assert "Traceback" not in proc.stderr
+    # The MCAP log holds every vehicle's pose at every tick, as trajectories.npz has it.
+    from flatswarm._log import read_mcap
+
+    log, states = read_mcap(tmp_path / "trajectories.mcap"), np.load(tmp_path / "trajectories.npz")
+    assert len(log["/poses"]) == 200 and len(log["/references"]) == 200
+    for k in (0, 69, 199):
+        got = [[p["position"][a] for a in "xy"] for p in log["/poses"][k][1]["poses"]]
+        np.testing.assert_allclose(got, states["states"][k, :, 0], rtol=0, atol=1e-12)
+        assert log["/poses"][k][0] == round(0.01 * (k + 1) * 1e9)
 
 
 @pytest.mark.slow
@@ -421,11 +431,11 @@ def test_fly_altitude_order_through_an_overtake() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["exact", "approximate"])
 def test_fly_3d_matches_simulate(controller: str) -> None:
-    from flatswarm.experiments import Scenario3D, simulate3d
+    from flatswarm.experiments import Scenario, simulate
 
-    sc = Scenario3D(vehicles=4, controller=controller, duration=1.0)
+    sc = Scenario(system="quadrotor3d", vehicles=4, controller=controller, duration=1.0)
     res = fly(scenario_setup(sc))
-    ref = simulate3d(sc, record=True).result
+    ref = simulate(sc, record=True).result
     assert res.states.shape == ref.states.shape == (100, 4, 4, 4)
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert res.e_pos == pytest.approx(ref.e_pos, rel=1e-9)  # position error, tracked (0, 1, 2)

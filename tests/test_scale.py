@@ -223,12 +223,12 @@ def test_tail_bound_holds() -> None:
 @pytest.mark.slow
 def test_truncated_plant_at_256_against_all_pairs() -> None:
     """The default reach keeps the near field only: at N = 256 (16 x 16, 2 m) it changes e_pos
-    by the amount the README states; a reach that covers the formation changes nothing."""
+    by the amount docs/swarm_scale.md states; a reach that covers the formation changes nothing."""
     base = {"vehicles": 256, "columns": 16, "spacing": 2.0, "column_spacing": 2.0,
             "controller": "approximate"}  # fmt: skip
     full = simulate(Scenario(**base, plant_reach="all"))
     near = simulate(Scenario(**base, plant_reach=(2.75, 4.75)))
-    assert 0.3 * full.e_pos <= near.e_pos <= full.e_pos  # README: 0.080 against 0.144
+    assert 0.3 * full.e_pos <= near.e_pos <= full.e_pos  # docs/swarm_scale.md: 0.080 against 0.144
     wide = simulate(Scenario(**base, plant_reach=(80.0, 80.0)))
     np.testing.assert_allclose(wide.e_pos_per_vehicle, full.e_pos_per_vehicle, rtol=1e-9)
 

@@ -14,7 +14,7 @@ _jax.config.update("jax_enable_x64", True)
 
 from . import control, systems  # noqa: E402
 from ._allocate import allocate, run_growing, sample_outputs  # noqa: E402
-from ._coupling import Coupling, dependency_pattern  # noqa: E402
+from ._coupling import Coupling  # noqa: E402
 from ._errors import (  # noqa: E402
     FlatswarmError,
     NonFiniteError,
@@ -66,7 +66,6 @@ __all__ = [
     "allocate",
     "ancestors",
     "control",
-    "dependency_pattern",
     "fly",
     "information_sets",
     "k_hop",

@@ -383,10 +383,6 @@ class Coupling:
         """True if one row can be evaluated without the others (``row`` or pairwise)."""
         return self.row is not None or self.pair is not None
 
-    def delta_row(self, X: JointState, i: Array, P: Any = None) -> Array:
-        """Δ^i(X), shape (r, m) (alias of :meth:`eval_row`)."""
-        return self.eval_row(X, i, P)
-
     def adjacency_pure(self, X: JointState, P: Any = None) -> Array:
         """G(X) as a boolean (N, N) jax array, ``A[j, i]`` = edge (j, i); jittable."""
         N = X.shape[0]
@@ -442,14 +438,6 @@ class Coupling:
     def read_map(self, r: int) -> dict[int, tuple[int, ...]]:
         """``{k: reads_of(k)}`` for the acting orders k ≤ r, with order r+1 (u) dropped."""
         return {k: tuple(s for s in self.reads_of(k) if s <= r) for k in self.orders(r)}
-
-    def outside_domain(self, X: JointState, P: Any = None) -> int | None:
-        """First subsystem index outside ``domain``, or None."""
-        if not self.has_domain:
-            return None
-        ok = np.asarray(self.in_domain(jnp.asarray(X), P), dtype=bool)
-        bad = np.flatnonzero(~ok)
-        return int(bad[0]) if bad.size else None
 
     def adjacency(self, X: JointState, P: Any = None) -> np.ndarray:
         """The coupling graph G(X) as a boolean numpy (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
@@ -612,31 +600,18 @@ class Coupling:
                     f"{self.reads_of(k + 1)} excludes"
                 )
 
-    def check_values(self, X: JointState, P: Any = None) -> np.ndarray:
-        """Check Δ's shape, finiteness and ``row`` at X; returns max |Δ_k| per order, (r,)."""
-        X = jnp.asarray(X, dtype=jnp.float64)
-        N, r, m = X.shape
-        out = np.asarray(self._jitted("eval", self.eval)(X, P))  # one compile per shape
-        if out.shape != (N, r, m):
-            raise ShapeError(
-                f"{self.name}: delta(X) must return shape (N, r, m) = {(N, r, m)}, got {out.shape}"
-            )
-        rows = None
-        if self.row is not None:
-            rows = np.asarray(
-                self._jitted("rows", lambda X, P: jax.vmap(lambda i: self.eval_row(X, i, P))(
-                    jnp.arange(X.shape[0])
-                ))(X, P)
-            )  # fmt: skip
-        self.check_delta_values(out, rows)
-        return np.abs(out).max(axis=(0, 2))
-
     def check_delta_values(self, out: np.ndarray, rows: np.ndarray | None) -> None:
         """Raise if Δ (N, r, m) is non-finite, or if ``row`` disagrees with it."""
         if not np.all(np.isfinite(out)):
             i, k = np.argwhere(~np.isfinite(out))[0][:2]
+            where = (
+                "; the probes are standard-normal states: give the Coupling a sampler= that "
+                "draws states from its domain"
+                if self.sampler is None
+                else " at a state drawn by its sampler"
+            )
             raise NonFiniteError(
-                f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}"
+                f"{self.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}{where}"
             )
         if rows is None:
             return
@@ -665,19 +640,6 @@ class Coupling:
             )
         assert A.shape == (N, N)
 
-    def validate(self, X: JointState, P: Any = None) -> None:
-        """Probe the Jacobian of Δ at X and raise :class:`StructureError` on any violation.
-
-        Checks: the declared structure, ``acts_on`` and ``reads``, that ``row`` equals the rows of
-        ``delta``, and that a supplied ``graph`` contains every dependency the Jacobian shows.
-        """
-        X = jnp.asarray(X, dtype=jnp.float64)
-        r = X.shape[1]
-        self.check_values(X, P)
-        dep = self.pattern_points(X[None], P)
-        self.check_pattern(np.asarray(dep.any(axis=1)), r)
-        self.check_graph(X, dep[0, 0], P)
-
 
 def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
     """Boolean (N, N) adjacency from either an adjacency or an integer (E, 2) edge list."""
@@ -698,16 +660,3 @@ def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
         )
     np.fill_diagonal(A, False)
     return A
-
-
-def dependency_pattern(
-    delta: Callable[[JointState], Array], X: JointState, probes: int = 2
-) -> np.ndarray:
-    """Boolean pattern ``dep[i, k, j, s]``: Δ^i_{k+1} depends on x^j_{s+1} near X (0-based k, s).
-
-    The paper's graph counts any derivative order, so a first derivative that vanishes at X alone
-    (Δ = (x^j)² at x^j = 0) must not hide the edge: the pattern is the union of the Jacobian's
-    nonzeros at X and at ``probes`` small seeded perturbations of it. Compiles on each call; a
-    :class:`Coupling` keeps its own compiled version (:meth:`Coupling.pattern`).
-    """
-    return Coupling(delta).pattern(jnp.asarray(X)[None], probes=probes)[0]

@@ -345,14 +345,6 @@ class Network:
         """How orders k = 2..r+1 of Theorem 2 are evaluated: uncoupled, parallel or top-down."""
         return stage_kinds(self.subsystem, self.coupling)
 
-    def probe_states(self, count: int) -> Array:
-        """Sample states (count, N, r, m) inside the coupling's domain (for structure probes)."""
-        key = jax.random.PRNGKey(self.seed)
-        keys = jax.random.split(key, count)
-        if self.coupling is not None and self.coupling.sampler is not None:
-            return jnp.stack([self.coupling.sampler(k, self.n) for k in keys])
-        return jax.random.normal(key, (count, *self.state_shape), dtype=jnp.float64)
-
     def with_params(self, params: Any) -> Network:
         """The same network with other per-subsystem parameters (validated again)."""
         return Network(

@@ -110,29 +110,29 @@ class SimulationResult:
         return float(self.error_max)
 
     @property
-    def mean_comm_set(self) -> float:
-        """Mean communication-set size over agents and steps (0 if not recorded)."""
+    def mean_comm_set(self) -> float | None:
+        """Mean communication-set size over agents and steps; None where the controller did not
+        count it (e.g. a dense coupling, whose sets are not known), never a made-up 0."""
         if self.comm_mean is not None:
             return float(np.mean(self.comm_mean))
-        return 0.0 if self.comm is None else float(self.comm.mean())
+        return None if self.comm is None else float(self.comm.mean())
 
     @property
-    def max_comm_set(self) -> int:
-        """Largest communication set over agents and steps."""
+    def max_comm_set(self) -> int | None:
+        """Largest communication set over agents and steps; None where it was not counted."""
         if self.comm_max is not None:
             return int(self.comm_max)
-        return 0 if self.comm is None else int(self.comm.max())
+        return None if self.comm is None else int(self.comm.max())
 
     def summary(self) -> dict[str, Any]:
         """Scalars for JSON output."""
         steps = int(self.t.shape[0])
-        counted = self.messages is not None or self.comm is not None
         msgs = None if self.messages is None else float(np.mean(self.messages))
         out: dict[str, Any] = {
             "e_pos": self.e_pos,
             "e_max": self.e_max,
-            "mean_comm_set": self.mean_comm_set if counted else None,
-            "max_comm_set": self.max_comm_set if counted else None,
+            "mean_comm_set": self.mean_comm_set,
+            "max_comm_set": self.max_comm_set,
             "messages_per_step": msgs,
             "bytes_per_step": None if msgs is None else msgs * self.message_bytes,
             "bytes_per_vehicle_step": (
@@ -165,6 +165,22 @@ class SimulationResult:
         out.write_text(json.dumps({**self.summary(), "series": series}))
         return out
 
+    def save_log(self, path: str | Path) -> Path | None:
+        """Write the series as an MCAP log for Foxglove (:func:`flatswarm._log.write_mcap`):
+        poses, references, inputs, errors and channels. None if no series were kept or the log
+        would exceed ``MAX_LOG_VEHICLE_STEPS``."""
+        from ._log import MAX_LOG_VEHICLE_STEPS, write_mcap
+
+        if self.outputs is None or self.outputs.size // max(self.outputs.shape[-1], 1) > (
+            MAX_LOG_VEHICLE_STEPS
+        ):
+            return None
+        return write_mcap(
+            path, self.t, self.outputs, references=self.references, inputs=self.inputs,
+            errors=self.errors if self.references is not None else None,
+            channels=dict(self.channels),
+        )  # fmt: skip
+
     def figure(self, title: str = "") -> Any:
         """Outputs with references (left, first two output coordinates) and per-agent error."""
         from matplotlib.figure import Figure
@@ -175,19 +191,25 @@ class SimulationResult:
         ax1, ax2 = fig.subplots(1, 2)
         m = self.outputs.shape[-1]
         for i in range(self.outputs.shape[1]):
+            # Each agent's reference is dotted in its own colour, so they can be told apart.
+            c = f"C{i % 10}"
             if m >= 2:
-                ax1.plot(self.references[:, i, 0], self.references[:, i, 1], ":", color="grey")
-                ax1.plot(self.outputs[:, i, 0], self.outputs[:, i, 1], label=f"agent {i}")
+                ax1.plot(self.references[:, i, 0], self.references[:, i, 1], ":", color=c)
+                ax1.plot(self.outputs[:, i, 0], self.outputs[:, i, 1], color=c,
+                         label=f"agent {i}")  # fmt: skip
             else:
-                ax1.plot(self.t, self.references[:, i, 0], ":", color="grey")
-                ax1.plot(self.t, self.outputs[:, i, 0], label=f"agent {i}")
-            ax2.semilogy(self.t, np.maximum(self.errors[:, i], 1e-12), label=f"agent {i}")
+                ax1.plot(self.t, self.references[:, i, 0], ":", color=c)
+                ax1.plot(self.t, self.outputs[:, i, 0], color=c, label=f"agent {i}")
+            ax2.semilogy(self.t, np.maximum(self.errors[:, i], 1e-12), color=c,
+                         label=f"agent {i}")  # fmt: skip
+        ax1.plot([], [], ":", color="k", label="references (dotted)")
         ax1.set_xlabel("y₁" if m >= 2 else "t [s]")
         ax1.set_ylabel("y₂" if m >= 2 else "y")
         ax2.set_xlabel("time t [s]")
         ax2.set_ylabel("output error ‖y − y_ref‖")
         ax1.set_title(title or f"e_pos = {self.e_pos:.3g}")
         if self.outputs.shape[1] <= 12:
+            ax1.legend(fontsize=7)
             ax2.legend(fontsize=7)
         fig.tight_layout()
         return fig

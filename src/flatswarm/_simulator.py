@@ -49,8 +49,9 @@ MAX_RECORD_BYTES = 8 * 2**30
 SERIES_AUTO_BYTES = 256 * 2**20
 #: Sentinel step of a check that never failed.
 _NEVER = 2**31 - 1
-#: The in-loop checks, in the order they are named when several fail at one step.
-CHECKS = ("domain", "finite", "region", "order", "lists")
+#: The in-loop checks, in the order they are named when several fail at one step: the most
+#: specific first (a state that leaves its region usually turns non-finite in the same step).
+CHECKS = ("x0_region", "x0_domain", "region", "domain", "finite", "order", "lists")
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,21 @@ def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointStat
     k3 = field(X + 0.5 * dt * k2, U)
     k4 = field(X + dt * k3, U)
     return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rk4_stages(
+    field: Field, X: JointState, U: JointInput, dt: float
+) -> tuple[JointState, JointState]:
+    """:func:`rk4_step`'s result, the same arithmetic, and the three intermediate points where it
+    evaluates the field, (3, N, r, m): a region left within the step is seen there."""
+    k1 = field(X, U)
+    y2 = X + 0.5 * dt * k1
+    k2 = field(y2, U)
+    y3 = X + 0.5 * dt * k2
+    k3 = field(y3, U)
+    y4 = X + dt * k3
+    k4 = field(y4, U)
+    return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), jnp.stack([y2, y3, y4])
 
 
 def simulate(
@@ -334,22 +350,25 @@ def finish(
 PlantStep = Callable[..., JointState]
 
 
-def plant_step(plant: Network, dt: float) -> PlantStep:
+def plant_step(plant: Network, dt: float, stages: bool = False) -> PlantStep:
     """The plant's step, shared by :func:`simulate` and the runtime's world:
     ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
 
     ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
     searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
     coupling vanishes and their state is frozen), as when a vehicle dies in flight.
+    ``stages=True``: ``(X, points)``, with the step's intermediate points (:func:`rk4_stages`).
     """
+    integrate: Callable[..., Any] = rk4_stages if stages else rk4_step
     _, _, field_p = plant.maps()
     P, cpl = plant.params, plant.coupling
     fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
 
     def step(
         X: JointState, U: JointInput, nb: Neighbours | None = None, alive: Array | None = None
-    ) -> JointState:
+    ) -> Any:
         if alive is not None:
+            assert not stages
             Xn = rk4_step(lambda Y, W: field_p(Y, W, P, alive, nb), X, U, dt)
             return jnp.where(alive[:, None, None], Xn, X)
 
@@ -359,7 +378,7 @@ def plant_step(plant: Network, dt: float) -> PlantStep:
             # Not under jet: the coupling may be summed block by block (cache-sized).
             return fbar(Y, W, P) + cpl.blocked_delta(Y, nb, P)
 
-        return rk4_step(field, X, U, dt)
+        return integrate(field, X, U, dt)
 
     return step
 
@@ -367,14 +386,16 @@ def plant_step(plant: Network, dt: float) -> PlantStep:
 def plant_checks(plant: Network) -> Callable[..., tuple[Array, Array, Array]]:
     """``checks(X, U, nb=None) -> (finite, domain, region)``, each (N,) bool, after a step:
     the state and input finite, inside the coupling's domain, inside the subsystem's region.
-    Domain and region are reported True where the state is not finite (that check names it)."""
+    Domain and region are reported True where the state is not finite (that check names it),
+    but evaluated where only the input is (a controller's NaN input from outside its region)."""
     P, cpl, sub = plant.params, plant.coupling, plant.subsystem
     region = jax.vmap(sub.in_region, in_axes=(0, 0, None if P is None else 0))
 
     def checks(X: JointState, U: JointInput, nb: Neighbours | None = None) -> Any:
-        ok = jnp.all(jnp.isfinite(X), axis=(1, 2)) & jnp.all(jnp.isfinite(U), axis=1)
+        xok = jnp.all(jnp.isfinite(X), axis=(1, 2))
+        ok = xok & jnp.all(jnp.isfinite(U), axis=1)
         dom = cpl.in_domain(X, P, nb) if cpl is not None and cpl.has_domain else ok | True
-        return ok, dom | ~ok, region(X, U, P) | ~ok
+        return ok, dom | ~xok, region(X, U, P) | ~xok
 
     return checks
 
@@ -426,8 +447,9 @@ def _compose(
     sensors = build_flat_outputs(plant.subsystem, plant.coupling, q) if q else None
     cpl = plant.coupling
     cells = None if cpl is None else cpl.neighbours
-    step_plant = plant_step(plant, dt)
+    step_plant = plant_step(plant, dt, stages=True)
     check_plant = plant_checks(plant)
+    region = jax.vmap(plant.subsystem.in_region, in_axes=(0, 0, None if P is None else 0))
     N = plant.n
     series = bool(rec.series)
     if cells is not None and cells.skin <= 0:
@@ -475,7 +497,7 @@ def _compose(
         obs = observe(X, nb)
         U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
 
-        Xn = step_plant(X, U, nb)
+        Xn, Ys = step_plant(X, U, nb)
         if pc is not None:
             assert cells is not None
             pc = mark_stale(cells, pc, Xn[:, 0])
@@ -484,18 +506,26 @@ def _compose(
         err = jnp.linalg.norm(gap if tracked is None else gap[:, jnp.asarray(tracked)], axis=-1)
         comm = info.get("comm", jnp.zeros(N, jnp.int32))
         ok, dom, reg = check_plant(Xn, U, nb)
+        # The state and input applied (x0 at k = 0), and the step's RK4 points: a region left
+        # within the step is named, not just the NaN that follows it.
+        _, dom0, reg0 = check_plant(X, U, nb)
+        fin = jnp.all(jnp.isfinite(Ys), axis=(2, 3))
+        reg_s = jnp.all(jax.vmap(lambda Y: region(Y, U, P))(Ys) | ~fin, axis=0)
+        dom, reg = dom & dom0, reg & reg0 & reg_s
         valid = info.get("valid", ok | True)
         fail = acc["fail"]
-        fail = first(fail, 0, k, ~dom)
-        fail = first(fail, 1, k, ~ok)
-        fail = first(fail, 2, k, ~reg)
-        fail = first(fail, 3, k, ~valid)
+        fail = first(fail, CHECKS.index("x0_region"), k, ~reg0 & (k == 0))
+        fail = first(fail, CHECKS.index("x0_domain"), k, ~dom0 & (k == 0))
+        fail = first(fail, CHECKS.index("region"), k, ~reg)
+        fail = first(fail, CHECKS.index("domain"), k, ~dom)
+        fail = first(fail, CHECKS.index("finite"), k, ~ok)
+        fail = first(fail, CHECKS.index("order"), k, ~valid)
         lists = jnp.asarray(False)
         if pc is not None:
             assert cells is not None
             lists = lists | cells.overflow(pc.nb) | (pc.worst[3] > 0)
         lists = lists | jnp.asarray(info.get("lists_overflow", False), bool)
-        fail = first(fail, 4, k, lists[None])
+        fail = first(fail, CHECKS.index("lists"), k, lists[None])
         new_acc = {
             "err_sum": acc["err_sum"] + jnp.where(ok, err, 0.0),
             "err_max": jnp.maximum(acc["err_max"], jnp.max(jnp.where(ok, err, 0.0))),
@@ -639,6 +669,17 @@ def _check_run(
     k, i = int(fail[row, 0]), int(fail[row, 1])
     name = CHECKS[row]
     sub, cpl = plant.subsystem, plant.coupling
+    if name == "x0_region":
+        raise SingularityError(
+            f"x0: {sub.name} i={i} starts outside its region (with its first input): "
+            f"{sub.region_help or 'region is False there'}"
+        )
+    if name == "x0_domain":
+        assert cpl is not None
+        raise SingularityError(
+            f"x0: {sub.name} i={i} starts outside the domain of {cpl.name}: "
+            f"{cpl.domain_help or 'domain(X) is False there'}"
+        )
     if name == "domain":
         assert cpl is not None
         raise SingularityError(

@@ -215,7 +215,16 @@ class PureFeedbackSystem:
                 continue
             worst = float(np.max(col))
             if not np.isfinite(worst):
-                raise NonFiniteError(f"{self.name}: h_{k + 1} returned non-finite values")
+                where = (
+                    " at points drawn by the default standard-normal sampler (a √x or log x "
+                    "of a state that must stay positive?): give PureFeedbackSystem a sampler= "
+                    "that draws from the region where the maps are defined"
+                    if self.sampler is None
+                    else " at points drawn by its sampler"
+                )
+                raise NonFiniteError(
+                    f"{self.name}: f̄_{k + 1} or h_{k + 1} returned non-finite values{where}"
+                )
             hint = (
                 " at points drawn by the default standard-normal sampler; if h_"
                 f"{k + 1} is the inverse only on part of the state space (a positive thrust, a "

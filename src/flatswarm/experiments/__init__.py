@@ -1,17 +1,10 @@
 """The paper's experiments (planar quadrotors crossing under downwash, §6 and the appendix) and
 what goes beyond them: the NMPC comparison, the gain and robustness studies, overtaking in
-altitude, and 3D quadrotors."""
+altitude, and 3D quadrotors (the same scenario with ``system="quadrotor3d"``)."""
 
 from typing import Any
 
-from ._crossing3d import (
-    Crossing3DResult,
-    Scenario3D,
-    animate3d,
-    plot3d,
-    simulate3d,
-    table3d,
-)
+from ._crossing3d import animate3d, plot3d, table3d
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
 from ._setups import crossing_setup, scenario_of, scenario_setup
 from ._simulation import (
@@ -25,6 +18,7 @@ from ._simulation import (
     simulate,
     simulate_cutoffs,
 )
+from ._vehicles import PLANAR, QUADROTOR3D, VEHICLES, CrossingVehicle
 
 # The studies and the figures import matplotlib and tqdm: loaded on first use, so that a vehicle
 # whose factory is a scenario (``crossing_setup``) imports neither.
@@ -52,11 +46,13 @@ __all__ = [
     "MEASUREMENTS",
     "OVERTAKE",
     "PAPER_TABLE",
+    "PLANAR",
+    "QUADROTOR3D",
+    "VEHICLES",
     "CompareSettings",
-    "Crossing3DResult",
     "CrossingResult",
+    "CrossingVehicle",
     "Scenario",
-    "Scenario3D",
     "acceptance",
     "animate3d",
     "channels",
@@ -83,7 +79,6 @@ __all__ = [
     "scenario_of",
     "scenario_setup",
     "simulate",
-    "simulate3d",
     "simulate_cutoffs",
     "table3d",
 ]

@@ -54,7 +54,7 @@ class CompareSettings:
     Attributes:
         vehicles, columns: the crossing's N and C (``Scenario``).
         horizon: NMPC horizon H [steps] ≥ 1 (default 30: 0.3 s).
-        solver: NMPC solver, "ipopt" or "sqp-rti".
+        solver: NMPC solver, one of ``flatswarm.baselines.nmpc.SOLVERS`` (default "ipopt").
         duration: scenario duration [s] (default the paper's 5 s).
         repeats: timed scans per flatness controller.
     """

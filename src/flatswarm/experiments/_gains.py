@@ -11,6 +11,11 @@ Control effort is ∫‖u‖² dt over the run, summed over vehicles: Σ_i Σ_k 
 plant's input (T̈ [N/s²], τ [N m]) held over each step. The two components have different units;
 the sum is the raw quantity the issue asks for (T̈ dominates it by orders of magnitude), and the
 peaks of |T̈| and |τ| are reported apart.
+
+With a :class:`~flatswarm.Setup` (e.g. a user's factory) the study sweeps q on the Setup's own
+:class:`~flatswarm.FlatnessController` (its model and measurement kept, only its gain rebuilt) on
+the Setup's plant, x0, reference, t1 and dt; u is then whatever the plant's input is, so the peaks
+are reported per input component (``peak_u``). The NMPC rows stay with the planar crossing.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -28,10 +34,12 @@ import numpy as np
 
 from .._errors import FlatswarmError, NonFiniteError, SingularityError
 from .._network import Network
+from .._setup import Setup
 from .._simulator import Record, Reference, finish, rollout
 from .._types import Array
 from ..control import FlatnessController, LQRWeights, flat_lqr_gain
 from ._scenario import Scenario
+from ._setups import flatness_controller
 from ._simulation import controller, initial_state, plant_network, reference, size_capacities
 
 #: The paper's weight (Q = 100·I); always swept, since the findings and the figure refer to it.
@@ -56,30 +64,34 @@ def _q_grid(q_values: Sequence[float] | None, quick: bool) -> list[float]:
     return sorted({float(q) for q in qs} | {PAPER_Q})
 
 
-def _point(U: np.ndarray, dt: float) -> dict[str, Any]:
-    """Peaks and effort of one run's inputs U (K, N, m)."""
+def _point(U: np.ndarray, dt: float, planar: bool = True) -> dict[str, Any]:
+    """Peaks and effort of one run's inputs U (K, N, m): the planar quadrotor's peaks by name
+    (T̈, τ), any other plant's per input component (``peak_u``)."""
     per_vehicle = np.sum(U**2, axis=(0, 2)) * dt
-    return {
-        "peak_Tddot": float(np.max(np.abs(U[..., 0]))),
-        "peak_tau": float(np.max(np.abs(U[..., 1]))),
-        "effort": float(np.sum(per_vehicle)),
-        "effort_per_vehicle": [float(v) for v in per_vehicle],
-    }
+    peaks = np.max(np.abs(U), axis=(0, 1))
+    named = (
+        {"peak_Tddot": float(peaks[0]), "peak_tau": float(peaks[1])}
+        if planar
+        else {"peak_u": [float(v) for v in peaks]}
+    )
+    return {**named, "effort": float(np.sum(per_vehicle)),
+            "effort_per_vehicle": [float(v) for v in per_vehicle]}  # fmt: skip
 
 
 def _evaluate(
     plant: Network, ctrl: FlatnessController, ref: Reference, series: dict[str, np.ndarray],
-    dt: float, kind: str, q: float,
+    dt: float, kind: str, q: float, tracked: tuple[int, ...] | None = None, planar: bool = True,
 ) -> dict[str, Any]:  # fmt: skip
     """One row: the run checked as :func:`simulate` checks it; a failed check is reported in
     ``failed`` (its message) with every measure None, since they mean nothing past it."""
     row: dict[str, Any] = {"controller": kind, "q": q}
     try:
-        res = finish(plant, ctrl, ref, series, dt, [], comm=False)
+        res = finish(plant, ctrl, ref, series, dt, [], comm=False, tracked=tracked)
     except (SingularityError, NonFiniteError) as exc:
-        keys = ("e_pos", "e_max", "peak_Tddot", "peak_tau", "effort", "effort_per_vehicle")
+        peaks = ("peak_Tddot", "peak_tau") if planar else ("peak_u",)
+        keys = ("e_pos", "e_max", *peaks, "effort", "effort_per_vehicle")
         return {**row, **{k: None for k in keys}, "failed": str(exc)}
-    return {**row, "e_pos": res.e_pos, "e_max": res.e_max, **_point(series["U"], dt),
+    return {**row, "e_pos": res.e_pos, "e_max": res.e_max, **_point(series["U"], dt, planar),
             "failed": None}  # fmt: skip
 
 
@@ -90,8 +102,10 @@ def run_gains(
     quick: bool = False,
     progress: Callable[[str], None] | None = None,
     nmpc: bool | None = None,
+    setup: Setup | None = None,
 ) -> dict[str, Any]:
-    """Sweep the flat LQR weight q for Nominal, Approximate and Exact on ``sc``.
+    """Sweep the flat LQR weight q for Nominal, Approximate and Exact on ``sc``, or for the
+    FlatnessController of ``setup``.
 
     Args:
         sc: the scenario (default: the paper's N = 4 crossing, model-based measurement); its
@@ -100,7 +114,9 @@ def run_gains(
         quick: the coarser default grid (ignored when ``q_values`` is given).
         progress: called with one line per stage.
         nmpc: also sweep the nominal-model NMPC's position weight (``NMPC_W_POS``, rows in
-            ``nmpc_rows``); default: unless ``quick``.
+            ``nmpc_rows``); default: unless ``quick``. Planar crossing only.
+        setup: a :class:`~flatswarm.Setup` instead of ``sc`` (see :func:`_setup_sweep`): one
+            curve, labelled with the Setup's name; no NMPC rows (``settings["nmpc"]`` says why).
 
     Returns:
         A JSON-able dict: ``settings``, ``rows`` (one per controller and q: e_pos, e_max [m],
@@ -109,9 +125,18 @@ def run_gains(
 
     Raises:
         FlatswarmError: a bad q, or no stabilizing gain for it. A neighbour-list overflow
-        (:class:`~flatswarm.CapacityError`, only above ``ALL_PAIRS_MAX`` vehicles) is raised too:
-        it invalidates a run rather than describing the controller.
+            (:class:`~flatswarm.CapacityError`, only above ``ALL_PAIRS_MAX`` vehicles) is raised
+            too: it invalidates a run rather than describing the controller.
     """
+    if setup is not None:
+        if sc is not None:
+            raise FlatswarmError("run_gains: pass either a Scenario (sc) or a Setup, not both")
+        if nmpc:
+            raise FlatswarmError(
+                "run_gains: the NMPC sweep runs on the planar crossing only (nmpc=True needs sc, "
+                "not a Setup)"
+            )
+        return _setup_sweep(setup, q_values, quick, progress or (lambda _msg: None))
     sc = sc if sc is not None else Scenario()
     qs = _q_grid(q_values, quick)
     say = progress or (lambda _msg: None)
@@ -130,15 +155,7 @@ def run_gains(
             ctrl = controller(sk, caps=caps, gain=K)  # K is traced: one compile for every q
             return rollout(plant, ctrl, x0, ref, steps=sk.steps, dt=sk.dt, record=rec)
 
-        say(f"{kind}: compiling the loop vmapped over {len(qs)} gains")
-        t0 = time.perf_counter()
-        Ks = jnp.asarray(gains)
-        exe = jax.jit(jax.vmap(run)).lower(Ks).compile()
-        t1 = time.perf_counter()
-        raw = {k: np.asarray(v) for k, v in exe(Ks).items()}
-        t2 = time.perf_counter()
-        timing[kind] = {"compile_s": t1 - t0, "run_s": t2 - t1}
-        say(f"{kind}: {len(qs)} runs in {t2 - t1:.1f} s (compile {t1 - t0:.1f} s)")
+        raw, timing[kind] = _vmapped(run, gains, kind, say)
         for b, q in enumerate(qs):
             ctrl = controller(sk, caps=caps, gain=gains[b])
             series = {k: v[b] for k, v in raw.items()}
@@ -155,6 +172,81 @@ def run_gains(
     settings["nmpc_w_pos"] = [r["q"] for r in nmpc_rows]
     return {"settings": settings, "rows": rows, "findings": gain_findings(rows), "timing": timing,
             "nmpc_rows": nmpc_rows}  # fmt: skip
+
+
+#: Why a Setup's sweep has no NMPC rows (``settings["nmpc"]``).
+SETUP_NMPC = (
+    "left out: the NMPC baseline models the planar crossing only (run the study without a Setup "
+    "for its rows)"
+)
+
+
+def _vmapped(
+    run: Callable[[Array], dict[str, Array]], gains: Any, label: str, say: Callable[[str], None]
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """``run`` over the stacked gains in one compiled, vmapped call; its series and timings."""
+    say(f"{label}: compiling the loop vmapped over {len(gains)} gains")
+    t0 = time.perf_counter()
+    Ks = jnp.asarray(gains)
+    exe = jax.jit(jax.vmap(run)).lower(Ks).compile()
+    t1 = time.perf_counter()
+    raw = {k: np.asarray(v) for k, v in exe(Ks).items()}
+    t2 = time.perf_counter()
+    say(f"{label}: {len(gains)} runs in {t2 - t1:.1f} s (compile {t1 - t0:.1f} s)")
+    return raw, {"compile_s": t1 - t0, "run_s": t2 - t1}
+
+
+def _setup_controller(setup: Setup) -> tuple[FlatnessController, float, float | None]:
+    """The Setup's controller, R's weight and the q of its own gain (None: a gain matrix, which
+    no q reproduces); a FlatswarmError naming the field otherwise."""
+    ctl = flatness_controller(setup, "run_gains", "the study sweeps its LQR gain")
+    if ctl.gain is None:
+        return ctl, 1.0, LQRWeights().q
+    if isinstance(ctl.gain, LQRWeights):
+        return ctl, ctl.gain.r, ctl.gain.q
+    return ctl, 1.0, None
+
+
+def _setup_sweep(
+    setup: Setup, q_values: Sequence[float] | None, quick: bool, say: Callable[[str], None]
+) -> dict[str, Any]:
+    """The sweep on a Setup: its controller with K = flat_lqr_gain(q, R) (R's weight its own,
+    1 for a gain matrix), vmapped over the stacked gains; its own q is always on the grid, so
+    that one row is ``simulate(setup)``."""
+    base, r_weight, own_q = _setup_controller(setup)
+    qs = _q_grid(q_values, quick)
+    if own_q is not None:
+        qs = sorted(set(qs) | {float(own_q)})
+    plant, x0, ref, label = setup.plant, setup.x0, setup.reference, setup.name
+    gains = np.stack([flat_lqr_gain(setup.r, setup.m, LQRWeights(q, r_weight)) for q in qs])
+    rec = Record(series=True, states=False, comm=False)
+
+    def run(K: Array) -> dict[str, Array]:
+        # replace() reruns __post_init__: the model and measurement are kept, K is traced.
+        ctl = replace(base, gain=K)
+        return rollout(plant, ctl, x0, ref, steps=setup.steps, dt=setup.dt, record=rec,
+                       tracked=setup.tracked)  # fmt: skip
+
+    raw, times = _vmapped(run, gains, label, say)
+    rows = []
+    for b, q in enumerate(qs):
+        series = {k: v[b] for k, v in raw.items()}
+        ctl = replace(base, gain=gains[b])
+        rows.append(_evaluate(plant, ctl, ref, series, setup.dt, label, q, setup.tracked, False))
+    settings = {
+        "vehicles": setup.n, "duration": float(setup.t1), "dt": float(setup.dt),
+        "measurement": type(base.meas).__name__, "r_weight": r_weight, "q_values": qs,
+        "paper_q": PAPER_Q, "setup_q": own_q, "controllers": [label], "quick": quick,
+        "setup": setup.describe(),
+        "gain": "the Setup's controller with K = flat_lqr_gain(r, m, LQRWeights(q, r_weight))"
+        + ("" if own_q is not None else "; its own gain is a matrix, not on the q grid"),
+        "effort": "sum over agents of sum_k |u_k|^2 dt, u the plant's input (peaks per "
+        "component in peak_u)",
+        "nmpc": SETUP_NMPC, "nmpc_w_pos": [],
+    }  # fmt: skip
+    timing = {label: times}
+    return {"settings": settings, "rows": rows, "findings": gain_findings(rows, (label,)),
+            "timing": timing, "nmpc_rows": []}  # fmt: skip
 
 
 #: Position weights of the NMPC sweep (nominal model; w_vel = w_pos / 100, as the defaults).
@@ -227,11 +319,14 @@ def _match(rows: list[dict[str, Any]], kind: str, target: dict[str, Any]) -> dic
             "effort": eff, "effort_ratio": eff / target["effort"]}  # fmt: skip
 
 
-def gain_findings(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def gain_findings(
+    rows: list[dict[str, Any]], kinds: Sequence[str] = GAIN_CONTROLLERS
+) -> dict[str, Any]:
     """The paper point's e_pos and effort per controller, and, for each weaker model, the
     smallest q at which it matches a stronger model's paper point and what that costs in effort
-    (interpolated in log q between the bracketing grid points, which are given too)."""
-    paper = {k: _at(rows, k, PAPER_Q) for k in GAIN_CONTROLLERS}
+    (interpolated in log q between the bracketing grid points, which are given too). ``kinds``:
+    the controllers swept (a Setup's sweep has one, so no matches)."""
+    paper = {k: _at(rows, k, PAPER_Q) for k in kinds}
     out: dict[str, Any] = {
         "paper_point": {
             k: None if p is None else {"e_pos": p["e_pos"], "effort": p["effort"]}
@@ -240,12 +335,14 @@ def gain_findings(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "failed": sum(r["failed"] is not None for r in rows),
         "monotone_e_pos": {
             k: all(a["e_pos"] >= b["e_pos"] for a, b in pairwise(c))
-            for k in GAIN_CONTROLLERS
+            for k in kinds
             for c in [_curve(rows, k)]
         },
     }
     for weak, strong in (("nominal", "approximate"), ("nominal", "exact"),
                          ("approximate", "exact")):  # fmt: skip
+        if weak not in kinds or strong not in kinds:
+            continue
         tgt = paper[strong]
         out[f"{weak}_matches_{strong}"] = None if tgt is None else _match(rows, weak, tgt)
     return out
@@ -253,17 +350,27 @@ def gain_findings(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def format_gains(result: dict[str, Any]) -> str:
     """The sweep as a plain-text table, then the findings in words."""
-    head = f"{'controller':<12}{'q':>9}{'e_pos':>12}{'e_max':>12}{'peak|T̈|':>11}"
-    head += f"{'peak|τ|':>11}{'effort':>12}  failed"
-    lines = [head]
+    st = result.get("settings", {})
+    planar = st.get("setup") is None
+    w = max([12, *(len(r["controller"]) + 1 for r in result["rows"])])  # a Setup's name
+    head = f"{'controller':<{w}}{'q':>9}{'e_pos':>12}{'e_max':>12}"
+    head += f"{'peak|T̈|':>11}{'peak|τ|':>11}" if planar else f"{'peak|u_k|':>22}"
+    lines = [head + f"{'effort':>12}  failed"]
     for r in result["rows"]:
         if r["failed"] is not None:
-            lines.append(f"{r['controller']:<12}{r['q']:>9.3g}  FAILED: {r['failed']}")
+            lines.append(f"{r['controller']:<{w}}{r['q']:>9.3g}  FAILED: {r['failed']}")
             continue
-        lines.append(
-            f"{r['controller']:<12}{r['q']:>9.3g}{r['e_pos']:>12.4e}{r['e_max']:>12.4e}"
-            f"{r['peak_Tddot']:>11.4g}{r['peak_tau']:>11.4g}{r['effort']:>12.4e}  -"
+        peaks = (
+            f"{r['peak_Tddot']:>11.4g}{r['peak_tau']:>11.4g}"
+            if planar
+            else f"{', '.join(f'{v:.3g}' for v in r['peak_u']):>22}"
         )
+        lines.append(
+            f"{r['controller']:<{w}}{r['q']:>9.3g}{r['e_pos']:>12.4e}{r['e_max']:>12.4e}"
+            f"{peaks}{r['effort']:>12.4e}  -"
+        )
+    if not planar:
+        lines.append(f"NMPC rows {st['nmpc']}")
     for r in result.get("nmpc_rows", []):
         if r["failed"] is not None:
             lines.append(f"{'nmpc-nominal':<12}{r['q']:>9.3g}  FAILED: {r['failed']}")
@@ -306,7 +413,7 @@ def plot_gains(result: dict[str, Any], path: Path) -> Path:
 
     fig = Figure(figsize=(6.4, 4.8))
     ax = fig.subplots()
-    for kind in GAIN_CONTROLLERS:
+    for kind in result["settings"].get("controllers", GAIN_CONTROLLERS):
         curve = _curve(result["rows"], kind)
         if not curve:
             continue

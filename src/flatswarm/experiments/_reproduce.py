@@ -23,6 +23,10 @@ SWEEP_QUICK = (0.5, 1.5, 3.0, 5.0)
 SWEEP_NOISE = 0.1
 
 
+def _comm(v: float | None) -> str:
+    return "not counted" if v is None else f"{v:.2f}"
+
+
 def _sweep_row(d: float, res: CrossingResult) -> dict[str, Any]:
     per = res.e_pos_per_vehicle
     return {
@@ -36,7 +40,7 @@ def _sweep_row(d: float, res: CrossingResult) -> dict[str, Any]:
     }
 
 
-def acceptance(table: dict[str, dict[str, float]], sweep: list[dict[str, Any]]) -> dict[str, bool]:
+def acceptance(table: dict[str, dict[str, Any]], sweep: list[dict[str, Any]]) -> dict[str, bool]:
     """The issue's acceptance bounds, evaluated on our numbers."""
     nom = table["nominal"]["e_pos"]
     med = [s["e_pos_median"] for s in sweep]
@@ -50,7 +54,7 @@ def acceptance(table: dict[str, dict[str, float]], sweep: list[dict[str, Any]]) 
     }
 
 
-def format_table(table: dict[str, dict[str, float]]) -> str:
+def format_table(table: dict[str, dict[str, Any]]) -> str:
     """Paper-versus-ours table as text."""
     lines = [
         "N = 4, δ̄ = [0.5, 2.5]      paper e_pos   ours (model)   ours (sensor)   mean comm set",
@@ -59,7 +63,7 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
         row = table[name]
         lines.append(
             f"  {name:24s} {row['paper']:10.4f}   {row['e_pos']:12.6f}"
-            f"   {row['sensor_e_pos']:13.6f}   {row['mean_comm_set']:13.2f}"
+            f"   {row['sensor_e_pos']:13.6f}   {_comm(row['mean_comm_set']):>13s}"
         )
     return "\n".join(lines)
 
@@ -160,7 +164,7 @@ def reproduce(
     for s in sweep:
         log(
             f"  d = {s['cutoff']:4.1f} m: {s['e_pos_median']:.5f} "
-            f"[{s['e_pos_q1']:.5f}, {s['e_pos_q3']:.5f}]  comm {s['mean_comm_set']:.2f}"
+            f"[{s['e_pos_q1']:.5f}, {s['e_pos_q3']:.5f}]  comm {_comm(s['mean_comm_set'])}"
         )
     log(f"  exact {refs['exact'].e_pos:.6f}, nominal {refs['nominal'].e_pos:.5f}")
     log("acceptance: " + ", ".join(f"{k}={v}" for k, v in results["acceptance"].items()))

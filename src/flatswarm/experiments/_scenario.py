@@ -1,4 +1,8 @@
-"""The experiment's scenario (paper §6): typed, validated, readable from TOML.
+"""The experiment's scenario (paper §6): typed, validated, readable from TOML, for every vehicle.
+
+One scenario type serves every vehicle the library flies (``system``: "planar", the paper's, or
+"quadrotor3d"): the fields, the TOML reader and the checks are the same, and the vehicle's bundle
+(:class:`~flatswarm.experiments._vehicles.CrossingVehicle`) supplies its defaults and limits.
 
 Every field is checked on construction; a bad one raises :class:`FlatswarmError` naming it and,
 for numbers, the allowed range. The checks are by class rather than by case: every number has a
@@ -19,6 +23,8 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 from .._errors import FlatswarmError
+from ..systems._downwash3d import NODES_RANGE
+from ._vehicles import PLANAR, VEHICLES, CrossingVehicle
 
 ControllerKind = Literal["exact", "approximate", "nominal"]
 OrderingKind = Literal["index", "altitude"]
@@ -29,8 +35,9 @@ MeasurementKind = Literal["model", "sensor"]
 CONTROLLERS: tuple[str, ...] = ("exact", "approximate", "nominal")
 MEASUREMENTS: tuple[str, ...] = ("model", "sensor")
 
-#: Most simulation steps (duration / dt) one scenario may ask for.
-MAX_STEPS = 10**7
+#: Most simulation steps (duration / dt) one planar scenario may ask for (each vehicle's
+#: ``max_steps``).
+MAX_STEPS = PLANAR.max_steps
 #: Most memory [bytes] a run may need by :meth:`Scenario.estimate` (8 GiB).
 MEMORY_BUDGET = 8 * 2**30
 #: Largest scenario file [bytes] :meth:`Scenario.from_toml` reads (1 MiB).
@@ -51,7 +58,7 @@ ALL_PAIRS_MAX = 256
 #: N > ``ALL_PAIRS_MAX``: full force within (2.25, 4.25) m, tapered to zero at the reach; at most
 #: 0.0093 N dropped per pair at hover (downwash_tail_bound). In the 2 m grid it keeps the next
 #: columns and two layers above: the near field, not the 1/δy² far field (README).
-DEFAULT_REACH = (2.75, 4.75)
+DEFAULT_REACH = PLANAR.default_reach
 #: Most columns (and the most neighbour capacity) a scenario may ask for.
 MAX_COLUMNS = 10**6
 MAX_CAPACITY = 4096
@@ -71,7 +78,20 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "observer_bandwidth": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt with the sensor measurement
     "lqr_q": (*LQR_WEIGHT_RANGE, False),
     "lqr_r": (*LQR_WEIGHT_RANGE, False),
+    "turn": (-360.0, 360.0, False),  # deg
 }
+
+#: The fields only some vehicles read (each vehicle's ``own``); any other vehicle refuses them
+#: unless they keep their default.
+VEHICLE_FIELDS = frozenset(
+    {"measurement", "torque", "altitudes", "observer_bandwidth", "capacity", "climbs", "turn",
+     "nodes"}
+)  # fmt: skip
+#: Field names of the former 3D scenario, named in the message that refuses them.
+RENAMED = {"per_layer": "columns", "layer_spacing": "spacing", "lane_spacing": "column_spacing"}
+#: "Use the vehicle's default": the fields whose default depends on ``system`` start as this and
+#: are filled in on construction (typed as what they become).
+_BY_VEHICLE: Any = None
 
 _REPR = reprlib.Repr()
 _REPR.maxstring = QUOTE_LIMIT
@@ -194,18 +214,30 @@ class Estimate(NamedTuple):
 
 @dataclass(frozen=True)
 class Scenario:
-    """Crossing formations of planar quadrotors under downwash.
+    """Crossing formations of quadrotors under downwash, planar (the paper's) or 3D.
+
+    The fields are the same for every vehicle (``system``); a few have a default of their own per
+    vehicle (``columns``, ``cutoff``, and the 3D ``turn``, ``nodes``), and those of
+    ``VEHICLE_FIELDS`` that a vehicle does not read must keep their defaults.
 
     Attributes:
-        vehicles: N ≥ 1, in ``columns`` C ≥ 1 (default 1: one stack). Vehicle i (0-based) sits
+        system: the vehicle: "planar" (default) or "quadrotor3d" (:data:`VEHICLES`).
+        vehicles: N ≥ 1 (3D: at most 10⁵), in ``columns`` C ≥ 1 (default 1: one stack; 3D: 2).
+            Planar: vehicle i (0-based) sits
             in layer l = i // C and column c = i % C of L = ceil(N / C) layers, at altitude
             ``spacing·(L − l) − stagger·c`` and x = σ_l·(vT/2 − v t) + ``column_spacing``·(c −
             (C−1)/2), σ_l = (−1)^(l+1): alternate layers cross at x = 0, t = duration/2, and no
             two vehicles of one layer ever meet. With C = 1 this is the paper's stack.
+            3D: layer l heads at l·``turn`` degrees from +x along e_l, its C lanes abreast at
+            ``column_spacing``·(c − (C−1)/2) along e_l rotated by +90°, at the same altitudes;
+            p = v (t − T/2) e_l + lane offset, yaw the heading. Every layer passes over the
+            origin at T/2; with the default 2 × 2, vehicle 0 passes over vehicle 3 and vehicle
+            1 over vehicle 2, 1 m apart, 0.5 s before and after.
         controller: "exact", "approximate" or "nominal" (Algorithm 1 with that coupling model).
         measurement: "model" (flat state rebuilt through the controller's own coupling model, the
             paper's reading) or "sensor" (true acceleration plus a Luenberger observer for jerk).
-        cutoff: δ̄ = (δ̄x, δ̄y) [m] of the approximate model, each in (0, 1000].
+        cutoff: δ̄ = (δ̄x, δ̄y) [m] of the approximate model, each in (0, 1000] (default (0.5,
+            2.5); 3D: the cylinder (R_h, R_z), default (1.0, 2.5), see ``_vehicles``).
         speed: v [m/s] in [0, 100]; duration: T [s] > 0, with v·T ≤ ``MAX_TRAVEL``;
             dt: RK4 step τ and control period [s] in [1e-6, 1], dividing T into whole steps.
         rho: air density [kg/m³] in [0, ``MAX_RHO``] (default 1.0, see README);
@@ -232,15 +264,23 @@ class Scenario:
             times along a degree-9 polynomial step whose first four derivatives vanish at both
             ends, so the reference is smooth up to snap (what r = 4 needs). Its derivatives come
             from jet, like everything else.
+        turn: 3D only, the heading step between layers [deg] in [-360, 360] (default 90: each
+            layer crosses the one below at right angles).
+        nodes: 3D only, points of the downwash's disk quadrature (default 48; see
+            :func:`~flatswarm.systems.downwash3d_coupling`).
 
-    The run's size is bounded too: at most ``MAX_STEPS`` steps and ``MEMORY_BUDGET`` bytes by
+    Planar only: ``measurement``, ``torque``, ``altitudes``, ``observer_bandwidth``,
+    ``capacity``, ``climbs`` (3D runs model-based, capacities sized along the reference).
+
+    The run's size is bounded too: at most the vehicle's ``max_steps`` steps (planar
+    ``MAX_STEPS``, 3D 10⁶) and ``MEMORY_BUDGET`` bytes by
     :meth:`estimate`, checked before anything is allocated.
     """
 
     vehicles: int = 4
     controller: ControllerKind = "exact"
     measurement: MeasurementKind = "model"
-    cutoff: tuple[float, float] = (0.5, 2.5)
+    cutoff: tuple[float, float] = _BY_VEHICLE
     speed: float = 1.0
     duration: float = 5.0
     dt: float = 0.01
@@ -251,19 +291,25 @@ class Scenario:
     observer_bandwidth: float = 20.0
     lqr_q: float = 100.0
     lqr_r: float = 1.0
-    columns: int = 1
+    columns: int = _BY_VEHICLE
     column_spacing: float = 1.0
     stagger: float = 0.01
     plant_reach: str | tuple[float, float] = "auto"
     capacity: int | None = None
     ordering: OrderingKind = "index"
     climbs: tuple[tuple[int, float, float, float], ...] = ()
+    system: str = "planar"
+    turn: float | None = None
+    nodes: int | None = None
 
     def __post_init__(self) -> None:
+        vehicle = self._fill_vehicle()
         n = self.vehicles
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        most = vehicle.max_vehicles or math.inf
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= most:
+            allowed = ">= 1" if most == math.inf else f"in [1, {most}]"
             raise FlatswarmError(
-                f"scenario field 'vehicles' must be an integer >= 1, got {quote(n)}"
+                f"scenario field 'vehicles' must be an integer {allowed}, got {quote(n)}"
             )
         c = self.columns
         if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_COLUMNS:
@@ -278,7 +324,9 @@ class Scenario:
                 f"scenario field 'capacity' must be an integer in [1, {MAX_CAPACITY}] (or absent "
                 f"for automatic), got {quote(k)}"
             )
-        object.__setattr__(self, "plant_reach", plant_reach_field(self.plant_reach, "[R_x, R_y]"))
+        object.__setattr__(
+            self, "plant_reach", plant_reach_field(self.plant_reach, vehicle.reach_names)
+        )
         controller_field(self.controller)
         if not isinstance(self.measurement, str) or self.measurement not in MEASUREMENTS:
             raise FlatswarmError(
@@ -295,6 +343,15 @@ class Scenario:
             "column_spacing", "stagger",
         ):  # fmt: skip
             object.__setattr__(self, name, _number(name, getattr(self, name)))
+        if self.turn is not None:
+            object.__setattr__(self, "turn", _number("turn", self.turn))
+        if self.nodes is not None:
+            lo, hi = NODES_RANGE
+            k = self.nodes
+            if isinstance(k, bool) or not isinstance(k, int) or not lo <= k <= hi:
+                raise FlatswarmError(
+                    f"scenario field 'nodes' must be an integer in [{lo}, {hi}], got {quote(k)}"
+                )
         if not isinstance(self.torque, bool):
             raise FlatswarmError(
                 f"scenario field 'torque' must be true or false, got {quote(self.torque)}"
@@ -321,6 +378,32 @@ class Scenario:
         self._check_climbs()
         self._check_size()  # before anything of size N is built
         self._check_altitudes()
+
+    def _fill_vehicle(self) -> CrossingVehicle:
+        """The ``system``'s vehicle; its defaults filled in, the fields it does not read refused
+        unless at their defaults."""
+        vehicle = VEHICLES.get(self.system) if isinstance(self.system, str) else None
+        if vehicle is None:
+            raise FlatswarmError(
+                f"scenario field 'system' must be one of {', '.join(VEHICLES)}, "
+                f"got {quote(self.system)}"
+            )
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in vehicle.defaults:
+                if value is None:
+                    object.__setattr__(self, f.name, vehicle.defaults[f.name])
+            elif f.name in VEHICLE_FIELDS - vehicle.own and not _is_default(value, f.default):
+                raise FlatswarmError(
+                    f"scenario field '{f.name}' is not available with system "
+                    f"{quote(vehicle.name)} (got {quote(value)})"
+                )
+        return vehicle
+
+    @property
+    def vehicle(self) -> CrossingVehicle:
+        """The vehicle model of ``system`` (its bundle)."""
+        return VEHICLES[self.system]
 
     def _check_climbs(self) -> None:
         cl = self.climbs
@@ -357,11 +440,11 @@ class Scenario:
             raise FlatswarmError(
                 f"scenario field 'dt' ({quote(dt)}) exceeds 'duration' ({quote(T)})"
             )
-        steps = self.steps
-        if steps > MAX_STEPS:
+        steps, most = self.steps, self.vehicle.max_steps
+        if steps > most:
             raise FlatswarmError(
                 f"scenario fields 'duration' ({quote(T)}) and 'dt' ({quote(dt)}) give "
-                f"{_count(steps)} steps, more than the limit of {MAX_STEPS} "
+                f"{_count(steps)} steps, more than the limit of {most} "
                 f"(estimate: {self.estimate()})"
             )
         if abs(steps * dt - T) > DIVIDE_RTOL * T:
@@ -381,6 +464,13 @@ class Scenario:
             )
 
     def _check_size(self) -> None:
+        most = self.vehicle.all_pairs_max
+        if most is not None and self.reach() is None and self.vehicles > most:
+            raise FlatswarmError(
+                f"scenario field 'plant_reach' = \"all\" sums the {self.vehicle.label}' downwash "
+                f"over all N² pairs, at most {most} vehicles (got {self.vehicles}); give a reach "
+                f'{self.vehicle.reach_names} or "auto"'
+            )
         est = self.estimate()
         if est.memory_bytes > MEMORY_BUDGET:
             raise FlatswarmError(
@@ -390,7 +480,7 @@ class Scenario:
             )
 
     def _check_altitudes(self) -> None:
-        C = self.columns
+        C = min(self.columns, self.vehicles)  # a single vehicle has no neighbour in its layer
         if C > 1 and self.altitudes is None:
             if self.stagger * (C - 1) >= self.spacing:
                 raise FlatswarmError(
@@ -436,7 +526,7 @@ class Scenario:
 
     def reach(self) -> tuple[float, float] | None:
         """The plant's downwash reach (R_x, R_y) [m], or None for all pairs."""
-        return resolve_reach(self.plant_reach, self.vehicles, DEFAULT_REACH)
+        return resolve_reach(self.plant_reach, self.vehicles, self.vehicle.default_reach)
 
     @property
     def steps(self) -> int:
@@ -447,8 +537,9 @@ class Scenario:
         """Rough cost of simulating this scenario: steps, memory [bytes] and time [s].
 
         Memory: a working set of about 4 KiB per vehicle for the loop and its neighbour lists,
-        plus ``64·N²`` bytes where downwash is summed over all pairs; the series (states, inputs,
-        references, two channels, 15·8 bytes per vehicle-step) are kept only while they fit
+        plus the vehicle's ``pair_bytes``·N² (planar 64) where downwash is summed over all
+        pairs; the series (states, inputs, references, two channels, 15·8 bytes per
+        vehicle-step) are kept only while they fit
         ``SERIES_AUTO_BYTES``. Time: about 3 µs per vehicle-step plus 10 ns · N² per step for
         all pairs, an order of magnitude from the CPU benchmarks only (compilation not
         included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
@@ -462,7 +553,8 @@ class Scenario:
         k = self.steps
         pairs = n * n if self.reach() is None else 0.0
         series = k * 15 * 8 * n
-        memory = 4096 * n + 64 * pairs + (series if series <= SERIES_AUTO_BYTES else 0)
+        pair_bytes = self.vehicle.pair_bytes
+        memory = 4096 * n + pair_bytes * pairs + (series if series <= SERIES_AUTO_BYTES else 0)
         seconds = k * (3e-6 * n + 1e-8 * pairs)
         return Estimate(steps=k, memory_bytes=memory, seconds=seconds)
 
@@ -471,20 +563,25 @@ class Scenario:
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON."""
-        d = asdict(self)
+        """Plain dict for JSON: ``system`` first, then the fields this vehicle reads."""
+        unread = VEHICLE_FIELDS - self.vehicle.own
+        d: dict[str, Any] = {"system": self.system}
+        d.update((k, v) for k, v in asdict(self).items() if k not in unread and k != "system")
         d["cutoff"] = list(self.cutoff)
         if isinstance(self.plant_reach, tuple):
             d["plant_reach"] = list(self.plant_reach)
         if self.altitudes is not None:
             d["altitudes"] = list(self.altitudes)
-        d["climbs"] = [list(c) for c in self.climbs]
+        if "climbs" in d:
+            d["climbs"] = [list(c) for c in self.climbs]
         return d
 
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> Scenario:
-        """Read a scenario file; its keys are the field names, at the top level or all in one
-        ``[scenario]`` table (not both). Unknown keys are errors; ``overrides`` win over the file.
+        """Read a scenario file of any vehicle; its keys are the field names (``system``
+        among them), at the top level or all in one ``[scenario]`` table (not both). Unknown
+        keys are errors (the former 3D names are pointed to theirs); ``overrides`` win over the
+        file.
 
         The file must be a regular file of at most ``MAX_SCENARIO_BYTES``, UTF-8 TOML.
         """
@@ -511,7 +608,9 @@ class Scenario:
         known = {f.name for f in fields(cls)}
         unknown = sorted(str(k) for k in {*data, *overrides} - known)
         if unknown:
-            shown = ", ".join(_key(k) for k in unknown[:5])
+            shown = ", ".join(
+                _key(k) + (f" (now '{RENAMED[k]}')" if k in RENAMED else "") for k in unknown[:5]
+            )
             more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
             raise FlatswarmError(
                 f"scenario file {name}: unknown field(s) {shown}{more}; "
@@ -522,6 +621,17 @@ class Scenario:
                 data[key] = tuple(data[key])
         data.update(overrides)
         return cls(**data)
+
+
+def _is_default(value: Any, default: Any) -> bool:
+    """True if ``value`` is the field's default (a list as the tuple it stands for)."""
+    if isinstance(value, list):
+        value = tuple(value)
+    try:
+        # False == 0: only a bool stands for a bool's default, only a number for a number's
+        return bool(value == default) and isinstance(value, bool) == isinstance(default, bool)
+    except Exception:  # an array, say: not a default
+        return False
 
 
 def _key(k: str) -> str:

@@ -2,7 +2,9 @@
 
 Choosing Exact, Approximate or Nominal means choosing which coupling model the controller's
 network holds; that choice, and every quadrotor word (thrust, downwash, altitude), lives here and
-in ``systems``, not in the core.
+in ``systems``, not in the core. The composition is the same for every vehicle: what differs
+(subsystem, downwash, reference, up axis) comes from the scenario's vehicle bundle
+(``_vehicles.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from typing import Any, TypeVar
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental.jet import jet
 
 from .. import _allocate
 from .._allocate import SIZING_SAMPLES, Sizes, allocate, sample_outputs
@@ -28,57 +29,14 @@ from .._simulator import Record, finish, rollout
 from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import AccelerometerObserver, FlatnessController, LQRWeights, ModelBased
-from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
-from ..systems._downwash import taper_step
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")
 
 
 def reference(sc: Scenario) -> Callable[[Array], tuple[Array, Array]]:
-    """Flat reference: p_ref,1 = σ_l (vT/2 − v t) + column offset, constant altitude (see
-    :class:`Scenario`; with one column, the paper's (−1)^i (vT/2 − v t), 1-based i)."""
-    n, C = sc.vehicles, sc.columns
-    layer, col = np.arange(n) // C, np.arange(n) % C
-    sign = jnp.asarray((-1.0) ** (layer + 1))
-    offset = jnp.asarray(sc.column_spacing * (col - (C - 1) / 2)) if C > 1 else 0.0
-    alt = jnp.asarray(sc.altitude_list())
-    v, T = sc.speed, sc.duration
-    if not sc.climbs:
-
-        def ref(t: Array) -> tuple[Array, Array]:
-            x = sign * (v * T / 2 - v * t) + offset
-            p = jnp.stack([x, alt], axis=-1)
-            vel = jnp.stack([-sign * v, jnp.zeros(n)], axis=-1)
-            zero = jnp.zeros((n, 2))
-            return jnp.stack([p, vel, zero, zero], axis=1), zero
-
-        return ref
-    who = np.asarray([c[0] for c in sc.climbs])  # numpy: the reference may be built under jit
-    rise = jnp.asarray([c[1] for c in sc.climbs])
-    t0 = jnp.asarray([c[2] for c in sc.climbs])
-    t1 = jnp.asarray([c[3] for c in sc.climbs])
-    onto = jnp.asarray(np.arange(n)[:, None] == who[None, :], float)  # (N, climbs)
-
-    def position(t: Array) -> Array:
-        x = sign * (v * T / 2 - v * t) + offset
-        y = alt + onto @ (rise * taper_rise((t - t0) / (t1 - t0)))
-        return jnp.stack([x, y], axis=-1)
-
-    def ref_climbing(t: Array) -> tuple[Array, Array]:
-        # p and its four derivatives (v, a, jerk, snap) by Taylor-mode AD: jet's terms are
-        # derivatives, and t's own series is (1, 0, 0, 0).
-        one, zero = jnp.ones_like(t), jnp.zeros_like(t)
-        p, terms = jet(position, (t,), ((one, zero, zero, zero),))
-        return jnp.stack([p, *terms[:3]], axis=1), terms[3]
-
-    return ref_climbing
-
-
-def taper_rise(z: Array) -> Array:
-    """0 for z ≤ 0, 1 for z ≥ 1, a degree-9 polynomial in between whose first four derivatives
-    vanish at both ends (1 − :func:`~flatswarm.systems.taper_step`)."""
-    return 1.0 - taper_step(z)
+    """The scenario's flat reference t ↦ (Z_ref, v_ref), its vehicle's (see :class:`Scenario`)."""
+    return sc.vehicle.reference(sc)
 
 
 @dataclass(frozen=True)
@@ -152,17 +110,19 @@ def measure_capacities(
     return found
 
 
+def _params(sc: Scenario) -> Any:
+    return sc.vehicle.load_params(rho=sc.rho)
+
+
 def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coupling:
-    params = load_quadrotor_params(rho=sc.rho)
-    reach = sc.reach()
+    downwash, params, reach = sc.vehicle.downwash, _params(sc), sc.reach()
     if reach is None:
-        return downwash_coupling(params, mode="exact", torque=sc.torque, ordering=sc.ordering)
+        return downwash(sc, params, mode="exact", ordering=sc.ordering)
     cap = caps.plant if role == "plant" else caps.model
     # The plant sums block by block over its padded rows, so it keeps no edge list.
-    return downwash_coupling(
-        params, mode="exact", torque=sc.torque, reach=reach, capacity=cap[0],
-        cell_capacity=cap[1], edge_capacity=None if role == "plant" else cap[2], skin=caps.skin,
-        ordering=sc.ordering,
+    return downwash(
+        sc, params, mode="exact", reach=reach, capacity=cap[0], cell_capacity=cap[1],
+        edge_capacity=None if role == "plant" else cap[2], skin=caps.skin, ordering=sc.ordering,
     )  # fmt: skip
 
 
@@ -172,29 +132,31 @@ def _model(sc: Scenario, caps: Capacities, cutoff: Any = None) -> Coupling | Non
     if sc.controller == "exact":
         return _plant_coupling(sc, caps, "model")
     cap = caps.model
-    params = load_quadrotor_params(rho=sc.rho)
+    downwash, params = sc.vehicle.downwash, _params(sc)
     cut = sc.cutoff if cutoff is None else cutoff
     if sc.vehicles <= ALL_PAIRS_MAX or (cutoff is not None and isinstance(cutoff, jax.Array)):
-        return downwash_coupling(params, mode="approximate", cutoff=cut, torque=sc.torque)
-    return downwash_coupling(
-        params, mode="approximate", cutoff=cut, torque=sc.torque, capacity=cap[0],
-        cell_capacity=cap[1], edge_capacity=cap[2], skin=caps.skin,
+        return downwash(sc, params, mode="approximate", cutoff=cut)
+    return downwash(
+        sc, params, mode="approximate", cutoff=cut, capacity=cap[0], cell_capacity=cap[1],
+        edge_capacity=cap[2], skin=caps.skin,
+    )  # fmt: skip
+
+
+def _network(sc: Scenario, coupling: Coupling | None) -> Network:
+    """N of the scenario's vehicles under ``coupling``, built unvalidated: the library's
+    vehicles and downwash declare their structure in full, and the test suite validates these
+    very constructions."""
+    v, params = sc.vehicle, _params(sc)
+    return Network(
+        v.subsystem(params), n=sc.vehicles, coupling=coupling,
+        params=v.vehicle_params(params, sc.vehicles), validate=False,
     )  # fmt: skip
 
 
 def plant_network(sc: Scenario, caps: Capacities | None = None) -> Network:
-    """The true network: planar quadrotors under exact downwash (drag torque if ``torque``),
-    summed over all pairs or, with a finite ``plant_reach``, over neighbour lists.
-
-    Built unvalidated: the library's quadrotor and downwash declare their structure in full, and
-    the test suite validates these very constructions.
-    """
-    params = load_quadrotor_params(rho=sc.rho)
-    cpl = _plant_coupling(sc, caps or Capacities())
-    return Network(
-        planar_quadrotor(params), n=sc.vehicles, coupling=cpl,
-        params=vehicle_params(params, sc.vehicles), validate=False,
-    )  # fmt: skip
+    """The true network: the scenario's vehicles under exact downwash (planar: drag torque if
+    ``torque``), summed over all pairs or, with a finite ``plant_reach``, over neighbour lists."""
+    return _network(sc, _plant_coupling(sc, caps or Capacities()))
 
 
 def model_coupling(
@@ -216,12 +178,7 @@ def controller(
 ) -> FlatnessController:
     """Algorithm 1 with the scenario's model, gains and measurement (``gain``: a gain matrix
     (m, r·m) instead of the scenario's LQR weights, e.g. one computed elsewhere)."""
-    params = load_quadrotor_params(rho=sc.rho)
-    model = Network(
-        planar_quadrotor(params), n=sc.vehicles,
-        coupling=model_coupling(sc, cutoff, caps),
-        params=vehicle_params(params, sc.vehicles), validate=False,
-    )  # fmt: skip
+    model = _network(sc, model_coupling(sc, cutoff, caps))
     meas = (
         AccelerometerObserver(bandwidth=sc.observer_bandwidth, measured=3)
         if sc.measurement == "sensor"
@@ -239,8 +196,9 @@ def initial_state(sc: Scenario, plant: Network | None = None) -> Array:
 
 
 def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array], Array]]:
-    """Quadrotor signals recorded with every run: thrust [N] and vertical downwash force [N]."""
-    cpl, P = plant.coupling, plant.params
+    """Quadrotor signals recorded with every run: thrust [N] and vertical downwash force [N]
+    (along the vehicle's ``up`` axis)."""
+    cpl, P, up = plant.coupling, plant.params, sc.vehicle.up
     assert cpl is not None
 
     def thrust(X: Array, U: Array) -> Array:
@@ -252,14 +210,20 @@ def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array],
 
     def downwash(X: Array, U: Array) -> Array:
         # All pairs (the reach is inside pair): a list here would go unchecked for overflow.
-        return cpl.eval(X, P, everyone)[:, 1, 1] * P["mass"]
+        return cpl.eval(X, P, everyone)[:, 1, up] * P["mass"]
 
     return {"thrust": thrust, "downwash": downwash}
 
 
 @dataclass(frozen=True)
 class CrossingResult:
-    """One run of the crossing scenario: the generic result plus the scenario and its words.
+    """One run of the crossing scenario, of any vehicle: the generic result plus the scenario
+    and its words.
+
+    The errors measure the position: the whole output (planar) or its position coordinates
+    alone (3D, ``tracked=(0, 1, 2)``: y = (p, ψ) mixes metres and radians), so ``e_pos``,
+    ``e_max`` and ``errors`` are in metres; yaw, where the output has one, is reported as
+    :attr:`yaw_error_max`.
 
     Attributes:
         scenario: the scenario that ran (with the cut-off actually used).
@@ -276,19 +240,19 @@ class CrossingResult:
 
     @property
     def positions(self) -> np.ndarray:
-        """Positions (K, N, 2) [m]."""
+        """Positions (K, N, d) [m], d = 2 (planar) or 3."""
         assert self.result.outputs is not None, "this run kept no series"
-        return self.result.outputs
+        return self.result.outputs[..., : self.scenario.vehicle.position]
 
     @property
     def references(self) -> np.ndarray:
-        """Reference positions (K, N, 2) [m]."""
+        """Reference positions (K, N, d) [m]."""
         assert self.result.references is not None, "this run kept no series"
-        return self.result.references
+        return self.result.references[..., : self.scenario.vehicle.position]
 
     @property
     def inputs(self) -> np.ndarray:
-        """(T̈ [N/s²], τ [N m]), (K, N, 2)."""
+        """Inputs (K, N, m): planar (T̈ [N/s²], τ [N m]), 3D (T̈, and the three torques)."""
         assert self.result.inputs is not None, "this run kept no series"
         return self.result.inputs
 
@@ -310,7 +274,7 @@ class CrossingResult:
 
     @property
     def states(self) -> np.ndarray:
-        """Full states (K, N, 4, 2)."""
+        """Full states (K, N, r, n_r)."""
         assert self.result.states is not None
         return self.result.states
 
@@ -321,7 +285,7 @@ class CrossingResult:
 
     @property
     def e_pos(self) -> float:
-        """The paper's mean position error [m]."""
+        """The paper's mean position error [m] (from the series, or the loop's sums)."""
         return self.result.e_pos
 
     @property
@@ -335,13 +299,25 @@ class CrossingResult:
         return self.result.e_max
 
     @property
-    def mean_comm_set(self) -> float:
-        """Mean communication-set size."""
+    def mean_comm_set(self) -> float | None:
+        """Mean communication-set size (None where it was not counted)."""
         return self.result.mean_comm_set
 
+    @property
+    def yaw_error_max(self) -> float | None:
+        """Largest |ψ − ψ_ref| [rad], or None when the output has no yaw or the run kept no
+        series."""
+        out, ref, k = self.result.outputs, self.result.references, self.scenario.vehicle.yaw
+        if out is None or ref is None or k is None:
+            return None
+        return float(np.abs(out[..., k] - ref[..., k]).max())
+
     def summary(self) -> dict[str, Any]:
-        """Scalars for JSON output."""
-        out = self.result.summary()
+        """Scalars for JSON output: the generic summary, the system, yaw (where the output has
+        one) and the scenario."""
+        out = {**self.result.summary(), "system": self.scenario.system}
+        if self.scenario.vehicle.yaw is not None:
+            out["yaw_error_max"] = self.yaw_error_max
         return {**out, "scenario": self.scenario.to_dict()}
 
     def save(self, path: str | Path) -> Path:
@@ -353,15 +329,9 @@ class CrossingResult:
         return p
 
     def plot(self, path: str | Path) -> Path:
-        """Trajectories with references (left) and per-vehicle error over time (right), as PNG."""
-        fig = self.result.figure(f"{self.scenario.controller}: e_pos = {self.e_pos:.3g} m")
-        ax1, ax2 = fig.axes
-        ax1.set_xlabel("x [m]")
-        ax1.set_ylabel("altitude y [m]")
-        ax2.set_ylabel("position error [m]")
-        out = Path(path)
-        fig.savefig(out, dpi=110)
-        return out
+        """The vehicle's figure of the run, as PNG (planar: trajectories with references, left,
+        and per-vehicle error over time, right; 3D: :func:`plot3d`)."""
+        return self.scenario.vehicle.plot(self, path)
 
 
 def simulate(
@@ -392,21 +362,23 @@ def simulate(
             plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
             t1=sc.steps * sc.dt, dt=sc.dt,
             channels=channels(sc, plant) if with_channels else None,
-            progress=progress, record=record, shard=shard,
+            progress=progress, record=record, shard=shard, tracked=sc.vehicle.tracked,
         )  # fmt: skip
 
     res, reruns = size_capacities(sc).run_growing(run, fixed=sc.capacity is not None)
-    return CrossingResult(sc, replace(res, meta={**res.meta, "reruns": reruns}))
+    meta = {**res.meta, "controller": sc.controller, "reruns": reruns}
+    return CrossingResult(sc, replace(res, meta=meta))
 
 
 def simulate_cutoffs(sc: Scenario, cutoffs: list[tuple[float, float]]) -> list[CrossingResult]:
     """Run ``sc`` once per cut-off, vmapped in one compiled loop (approximate controller)."""
     plant = plant_network(sc)
     x0, ref, ch = initial_state(sc, plant), reference(sc), channels(sc, plant)
+    tracked = sc.vehicle.tracked
 
     def run(cutoff: Array) -> dict[str, Array]:
         return rollout(plant, controller(sc, cutoff), x0, ref, steps=sc.steps, dt=sc.dt,
-                       record=Record(), channels=ch)  # fmt: skip
+                       record=Record(), channels=ch, tracked=tracked)  # fmt: skip
 
     raw = jax.jit(jax.vmap(run))(jnp.asarray(cutoffs, dtype=float))
     raw = {k: np.asarray(v) for k, v in raw.items()}
@@ -415,6 +387,6 @@ def simulate_cutoffs(sc: Scenario, cutoffs: list[tuple[float, float]]) -> list[C
         cut = (float(c[0]), float(c[1]))
         series = {k: v[b] for k, v in raw.items()}
         ctrl = controller(sc, cut)
-        res = finish(plant, ctrl, ref, series, sc.dt, list(ch))
+        res = finish(plant, ctrl, ref, series, sc.dt, list(ch), tracked=tracked)
         out.append(CrossingResult(sc.with_(cutoff=cut), res))
     return out

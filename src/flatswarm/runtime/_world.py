@@ -19,6 +19,7 @@ it leaves the member lists the world sends, and its neighbours drop it when its 
 from __future__ import annotations
 
 import gc
+import importlib.util
 import json
 import math
 import os
@@ -106,14 +107,38 @@ class FlightResult:
         return dict(self.stats)
 
     def save(self, folder: str | Path) -> list[Path]:
-        """``flight.json`` (the summary) and ``trajectories.npz`` (t, states, inputs, errors)."""
+        """``flight.json`` (the summary), ``trajectories.npz`` (t, states, inputs, errors) and,
+        where the ``mcap`` package is installed and the flight not too long,
+        ``trajectories.mcap`` (:func:`flatswarm._log.write_mcap`, for Foxglove)."""
         out = Path(folder)
         a = out / "flight.json"
         a.write_text(json.dumps(self.stats))
         b = out / "trajectories.npz"
         np.savez_compressed(b, t=self.t, states=self.states, inputs=self.inputs,
                             errors=self.errors)  # fmt: skip
-        return [a, b]
+        paths = [a, b]
+        log = self.save_log(out / "trajectories.mcap")
+        return paths if log is None else [*paths, log]
+
+    def save_log(self, path: str | Path) -> Path | None:
+        """The flight as an MCAP log: poses, references, inputs, errors and the Setup's
+        channels. None without the ``mcap`` package or above ``MAX_LOG_VEHICLE_STEPS``."""
+        import jax
+        import jax.numpy as jnp
+
+        from .._log import MAX_LOG_VEHICLE_STEPS, write_mcap
+
+        K, N = self.states.shape[:2]
+        if K * N > MAX_LOG_VEHICLE_STEPS or importlib.util.find_spec("mcap") is None:
+            return None
+        setup = self.setup
+        X, U = jnp.asarray(self.states), jnp.asarray(self.inputs)
+        refs = jax.vmap(lambda t: setup.reference(t)[0][:, 0])(jnp.asarray(self.t))
+        channels = {n: np.asarray(jax.vmap(ch)(X, U)) for n, ch in (setup.channels or {}).items()}
+        return write_mcap(
+            path, self.t, self.states[:, :, 0], references=np.asarray(refs), inputs=self.inputs,
+            errors=self.errors, channels=channels,
+        )  # fmt: skip
 
 
 class _World:

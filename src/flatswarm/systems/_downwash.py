@@ -172,7 +172,7 @@ def downwash_tail_bound(
 
     This is per pair: the paper's downwash falls off as 1/δy² with a width growing like δy, so
     its sum over a tall formation grows like the log of its height, and no finite reach bounds
-    the total (README, "The plant at scale").
+    the total (docs/swarm_scale.md, "The plant at scale").
     """
     p = params if params is not None else load_quadrotor_params()
     T = p.mass * p.gravity if thrust is None else float(thrust)

@@ -1,10 +1,6 @@
 """The commands that fly: ``fly`` (one host), ``world``, ``vehicle`` and ``router`` (any number of
-hosts), and the setup source that ``simulate``, ``fly``, ``world`` and ``vehicle`` share.
-
-A setup source is a factory (``--setup PATH.py:NAME`` or ``package.module:NAME``, with
-``--set KEY=VALUE`` keyword arguments) or the library's crossing scenario (``--scenario`` and the
-scenario options). Either way a process turns it into a :class:`~flatswarm.SetupSource`, which
-every other process of the flight rebuilds, and whose Setup digest they compare.
+hosts). Each process rebuilds the flight's Setup from its source (:mod:`._source`) and compares
+its digest.
 """
 
 from __future__ import annotations
@@ -16,131 +12,12 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import cli as _c
-from ._errors import FlatswarmError
+from .._errors import FlatswarmError
+from . import _common as _c
+from ._source import SCENARIO_OPTIONS, load, setup_source
 
-#: ``simulate`` options that mean the same for the 3D crossing, by Scenario3D field.
-SIM3D_FIELDS = {
-    "vehicles": "vehicles", "controller": "controller", "cutoff": "cutoff", "speed": "speed",
-    "duration": "duration", "rho": "rho", "columns": "per_layer", "spacing": "layer_spacing",
-    "column_spacing": "lane_spacing", "stagger": "stagger", "plant_reach": "plant_reach",
-    "ordering": "ordering",
-}  # fmt: skip
-#: The scenario options (their argparse dests).
-SCENARIO_OPTIONS = (
-    "vehicles", "controller", "cutoff", "speed", "duration", "rho", "measurement", "torque",
-    "columns", "spacing", "column_spacing", "stagger", "plant_reach", "capacity", "ordering",
-)  # fmt: skip
 #: The files ``fly --out`` and ``world --out`` write.
-FLY_OUTPUTS = ("flight.json", "trajectories.npz")
-
-
-def add_setup_options(p: argparse.ArgumentParser) -> None:
-    """``--setup`` and ``--set``: a user's Setup factory instead of the crossing scenario."""
-    p.add_argument(
-        "--setup", metavar="PATH.py:NAME",
-        help="a factory returning a flatswarm Setup: PATH.py:NAME or package.module:NAME",
-    )  # fmt: skip
-    p.add_argument(
-        "--set", action="append", metavar="KEY=VALUE",
-        help="keyword argument of the --setup factory (a TOML literal, else a string; repeatable)",
-    )  # fmt: skip
-
-
-def _given(args: argparse.Namespace) -> dict[str, Any]:
-    out = {}
-    for opt in SCENARIO_OPTIONS:
-        v = getattr(args, opt, None)
-        if v is None or v is False:
-            continue
-        if opt == "cutoff":
-            v = tuple(v)
-        elif opt == "plant_reach":
-            v = _c._reach(v)
-        out[opt] = v
-    return out
-
-
-def setup_source(args: argparse.Namespace) -> Any:
-    """The :class:`~flatswarm.SetupSource` the options name (see module); checked, unbuilt."""
-    from ._setup import SetupSource, parse_set
-
-    given = _given(args)
-    system = getattr(args, "system", None) or "planar"
-    if getattr(args, "setup", None):
-        extra = [f"--{k.replace('_', '-')}" for k in given]
-        if getattr(args, "scenario", None):
-            extra.insert(0, "--scenario")
-        if system != "planar":
-            extra.append("--system")
-        if extra:
-            raise FlatswarmError(
-                f"argument --setup: excludes the scenario options ({', '.join(extra)}); pass "
-                "the factory's arguments with --set KEY=VALUE"
-            )
-        return SetupSource(args.setup, parse_set(args.set))
-    if getattr(args, "set", None):
-        raise FlatswarmError("argument --set: needs --setup (the factory it passes arguments to)")
-    from .experiments import Scenario, Scenario3D
-    from .experiments._setups import FACTORY
-
-    if system == "quadrotor3d":
-        fields: dict[str, Any] = {}
-        for opt, v in given.items():
-            if opt not in SIM3D_FIELDS:
-                raise FlatswarmError(
-                    f"argument --{opt.replace('_', '-')}: not available with --system quadrotor3d"
-                )
-            fields[SIM3D_FIELDS[opt]] = v
-        sc: Any = (
-            Scenario3D.from_toml(args.scenario, **fields) if args.scenario else Scenario3D(**fields)
-        )
-    else:
-        sc = Scenario.from_toml(args.scenario, **given) if args.scenario else Scenario(**given)
-    return SetupSource(FACTORY, json.loads(json.dumps({"system": system, **sc.to_dict()})))
-
-
-def load(args: argparse.Namespace) -> Any:
-    """The Setup the options name, built."""
-    return setup_source(args).load()
-
-
-# -- simulate --setup -------------------------------------------------------------------------
-def simulate_setup(args: argparse.Namespace) -> int:
-    """``simulate --setup``: a user's Setup through the simulator, the same JSON fields."""
-    import time
-    import warnings
-
-    from ._simulator import simulate
-
-    if args.record:
-        raise FlatswarmError("argument --record: not available with --setup (a Setup records "
-                             "its series when they are small)")  # fmt: skip
-    out = _c._output_folder(args.out, _c.SIMULATE_OUTPUTS) if args.out is not None else None
-    start = time.perf_counter()
-    setup = load(args)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            res = simulate(setup)
-    except FlatswarmError as exc:
-        if args.json:
-            _c._out(json.dumps({"error": str(exc), "setup": setup.describe()}))
-        _c._say(f"flatswarm: run failed: {exc}")
-        return 3
-    summary = res.summary()
-    _c._add_timing(summary, res.timing, time.perf_counter() - start, setup.n * setup.steps)
-    summary["setup"] = setup.describe()
-    if out is not None:
-        res.save(out / "result.json")
-        if res.has_series:
-            fig = res.figure(f"{setup.name}: e_pos = {res.e_pos:.3g}")
-            fig.savefig(out / "result.png", dpi=110)
-    if args.json:
-        _c._out(json.dumps(summary))
-    else:
-        _c._out(f"{setup.name}, N={setup.n}: e_pos = {res.e_pos:.6g}, e_max = {res.e_max:.6g}")
-    return 0
+FLY_OUTPUTS = ("flight.json", "trajectories.npz", "trajectories.mcap")
 
 
 # -- fly and world ----------------------------------------------------------------------------
@@ -179,13 +56,13 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--run-id", help="the run's key segment (default: random)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument("--out", help="folder for flight.json and trajectories.npz")
+    p.add_argument("--out", help="folder for flight.json, trajectories.npz and .mcap")
     p.add_argument("--json", action="store_true", help="print one JSON object on the last line")
 
 
 def _options(args: argparse.Namespace, listen: str | None, router: bool | None) -> Any:
-    from .runtime import FlightOptions, parse_kill
-    from .runtime._transport import check_endpoint, check_run_id
+    from ..runtime import FlightOptions, parse_kill
+    from ..runtime._transport import check_endpoint, check_run_id
 
     if args.lockstep and args.rate is not None:
         raise FlatswarmError("arguments --lockstep and --rate exclude each other")
@@ -203,7 +80,7 @@ def _options(args: argparse.Namespace, listen: str | None, router: bool | None) 
 
 def _report(args: argparse.Namespace, fly_it: Any, label: str) -> int:
     """Run a flight (``fly_it()``), print its outcome and write ``--out``."""
-    from .runtime import FlightError
+    from ..runtime import FlightError
 
     out = _c._output_folder(args.out, FLY_OUTPUTS) if args.out is not None else None
     try:
@@ -237,8 +114,8 @@ def _report(args: argparse.Namespace, fly_it: Any, label: str) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from .runtime import fly
-    from .runtime._world import prepare
+    from ..runtime import fly
+    from ..runtime._world import prepare
 
     opts = _options(args, args.listen, True if args.router else None)
     setup = load(args)
@@ -248,8 +125,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from .runtime import run_world
-    from .runtime._world import prepare
+    from ..runtime import run_world
+    from ..runtime._world import prepare
 
     opts = _options(args, args.listen, True)
     setup = load(args)
@@ -261,9 +138,9 @@ def cmd_world(args: argparse.Namespace) -> int:
 
 def cmd_vehicle(args: argparse.Namespace) -> int:
     """One OS process per ``--id``: in this process for one id, children for several."""
-    from .runtime import run_vehicle, vehicle_command
-    from .runtime._launcher import vehicle_env
-    from .runtime._transport import check_endpoint, check_run_id
+    from ..runtime import run_vehicle, vehicle_command
+    from ..runtime._launcher import vehicle_env
+    from ..runtime._transport import check_endpoint, check_run_id
 
     check_endpoint(args.connect, "--connect")
     if args.flight is not None:
@@ -298,7 +175,7 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from .runtime import run_router
+    from ..runtime import run_router
 
     return run_router(list(args.listen), list(args.connect or ()), say=_c._say)
 
@@ -308,12 +185,15 @@ def add_commands(sub: Any, sim: argparse.ArgumentParser) -> None:
     source_opts = [a for a in sim._actions if a.dest in (*SCENARIO_OPTIONS, "scenario", "system",
                                                            "setup", "set")]  # fmt: skip
 
-    fl = sub.add_parser(
-        "fly", help="one process per vehicle over Zenoh, on this host: Algorithm 1 for real"
-    )
-    for a in source_opts:
-        fl._add_action(a)
-    add_flight_options(fl)
+    def command(name: str, help: str, flight: bool = True) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help)
+        for a in source_opts:
+            p._add_action(a)
+        if flight:
+            add_flight_options(p)
+        return p
+
+    fl = command("fly", "one process per vehicle over Zenoh, on this host: Algorithm 1 for real")
     fl.add_argument(
         "--listen",
         metavar="ENDPOINT",
@@ -321,10 +201,7 @@ def add_commands(sub: Any, sim: argparse.ArgumentParser) -> None:
     )
     fl.set_defaults(run=cmd_fly)
 
-    wo = sub.add_parser("world", help="the plant of a flight; vehicles connect from any host")
-    for a in source_opts:
-        wo._add_action(a)
-    add_flight_options(wo)
+    wo = command("world", "the plant of a flight; vehicles connect from any host")
     wo.add_argument("--listen", metavar="ENDPOINT", required=True,
                     help="the world's Zenoh router endpoint, e.g. tcp/0.0.0.0:7447")  # fmt: skip
     wo.add_argument(
@@ -335,9 +212,7 @@ def add_commands(sub: Any, sim: argparse.ArgumentParser) -> None:
     )
     wo.set_defaults(run=cmd_world)
 
-    ve = sub.add_parser("vehicle", help="one vehicle's process per --id, connecting to a world")
-    for a in source_opts:
-        ve._add_action(a)
+    ve = command("vehicle", "one vehicle's process per --id, connecting to a world", flight=False)
     ve.add_argument("--id", type=int, action="append", required=True, metavar="I",
                     help="the vehicle's id (repeatable: one process each)")  # fmt: skip
     ve.add_argument("--connect", required=True, metavar="ENDPOINT",
