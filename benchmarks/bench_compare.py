@@ -17,6 +17,7 @@ import json
 import time
 from pathlib import Path
 
+from flatswarm.baselines.nmpc import SOLVERS
 from flatswarm.experiments._compare import CompareSettings, compare, format_compare
 
 
@@ -24,7 +25,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="N = 2, H = 5, 0.2 s: a smoke test")
     ap.add_argument("--vehicles", type=int, nargs="+", default=[4, 10])
-    ap.add_argument("--solver", default="ipopt", choices=("ipopt", "sqp-rti"))
+    ap.add_argument("--solver", default="ipopt", choices=SOLVERS)
     args = ap.parse_args()
     if args.quick:
         runs = [CompareSettings(vehicles=2, horizon=5, duration=0.2, repeats=3)]

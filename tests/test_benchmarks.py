@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,12 +19,14 @@ CASES = {
     "bench_neighbours.py": ["--quick"],
     "bench_runtime.py": ["--quick"],
     "bench_compare.py": ["--quick"],
+    "bench_interop.py": ["--quick"],
+    "bench_nmpc.py": ["--quick"],
 }
 #: Smoke tests that spawn many processes, run several closed loops or compile for long: in
 #: ``make test-all`` only
 #: (their libraries are tested directly in make test; keeps make test within its budget).
 SLOW = {"bench_scale.py", "bench_scale3d.py", "bench_runtime.py", "bench_compare.py",
-        "bench_network.py", "bench_flatmap.py"}  # fmt: skip
+        "bench_network.py", "bench_flatmap.py", "bench_nmpc.py"}  # fmt: skip
 
 
 def test_every_benchmark_has_a_case() -> None:
@@ -40,4 +43,9 @@ def test_benchmark_quick(name: str) -> None:
         capture_output=True, text=True, check=False, cwd=BENCH, timeout=590,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "==" in proc.stdout  # printed its tables
+    # It printed its tables, with measured numbers in them and none of them NaN or infinite.
+    tables = proc.stdout[proc.stdout.index("==") :] if "==" in proc.stdout else ""
+    numbers = [float(v) for v in re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e[-+]?\d+)?", tables)]
+    assert tables and numbers, proc.stdout[-2000:]
+    assert not re.search(r"\b(nan|inf)\b", tables, re.IGNORECASE), tables[-2000:]
+    assert any(v > 0 for v in numbers)

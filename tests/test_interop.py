@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import importlib.util
-import time
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import control.flatsys as cfs
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -177,34 +175,3 @@ def test_flat_reference_matches_the_plan(net: fs.Network, flight: dict) -> None:
     np.testing.assert_allclose(np.asarray(Zh), Z[-1], rtol=0, atol=1e-9)
     xd, _ = traj.eval(t[[1, 3]])  # python-control's own evaluation, through reverse
     np.testing.assert_allclose(xd.T, flight["planned"][[300, 3200]].reshape(2, -1), atol=1e-9)
-
-
-def test_timing_forward_reverse(net: fs.Network, sys: cfs.FlatSystem) -> None:
-    """One forward and one reverse call through python-control against the jitted maps
-    (printed for the README; not asserted)."""
-    X, U = _random_point(net, 6)
-    x, u = X.reshape(-1), U.reshape(-1)
-    zflag = sys.forward(x, u)
-    Z, V = (jnp.asarray(a) for a in interop.flat_from_zflag(zflag, net.state_shape))
-    Xj, Uj = jnp.asarray(X), jnp.asarray(U)
-
-    def best(fn: Any, reps: int = 200) -> float:
-        jax.block_until_ready(fn())
-        times = []
-        for _ in range(5):
-            tic = time.perf_counter()
-            for _ in range(reps):
-                jax.block_until_ready(fn())
-            times.append((time.perf_counter() - tic) / reps)
-        return min(times) * 1e6
-
-    rows = {
-        "forward (FlatSystem)": best(lambda: sys.forward(x, u)),
-        "Λ (net.pure_state_to_flat)": best(lambda: net.pure_state_to_flat(Xj, Uj)),
-        "reverse (FlatSystem)": best(lambda: sys.reverse(zflag)),
-        "(Φ, Ψ) (net.pure_flat_to_state)": best(lambda: net.pure_flat_to_state(Z, V)),
-    }
-    print("\nN = 4 planar quadrotors, exact downwash, µs per call (best of 5 × 200):")
-    for name, us in rows.items():
-        print(f"  {name:34s} {us:8.1f}")
-    assert all(np.isfinite(v) for v in rows.values())

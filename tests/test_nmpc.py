@@ -10,6 +10,7 @@ import pytest
 import flatswarm
 from flatswarm import FlatswarmError, Network
 from flatswarm.baselines import NMPC, NMPCOptions, casadi_field
+from flatswarm.baselines.nmpc import SOLVERS
 from flatswarm.systems import (
     downwash_coupling,
     load_quadrotor_params,
@@ -108,7 +109,10 @@ def test_nmpc_solve_from_python_matches_the_loop() -> None:
         ({"horizon": 2.5}, "horizon"),
         ({"w_pos": -1.0}, "w_pos must be positive"),
         ({"w_vel": float("nan")}, "w_vel must be a finite number"),
-        ({"solver": "acados"}, "solver must be 'ipopt' or 'sqp-rti'"),
+        ({"solver": "acados"}, "solver must be one of ipopt, ipopt-tuned, fatrop, sqp-rti"),
+        ({"tol": 0.0}, "tol must be positive"),
+        ({"mu_init": -1.0}, "mu_init must be positive"),
+        ({"jit": 1}, "jit must be True or False"),
         ({"max_iter": 0}, "max_iter"),
         ({"thrust_range": (1.2, 3.0)}, "thrust_range"),
     ],
@@ -116,6 +120,41 @@ def test_nmpc_solve_from_python_matches_the_loop() -> None:
 def test_nmpc_options_errors(kwargs: dict, words: str) -> None:
     with pytest.raises(FlatswarmError, match=words):
         NMPCOptions(**kwargs)
+
+
+def test_nmpc_unknown_solver_is_one_line_listing_the_choices() -> None:
+    with pytest.raises(FlatswarmError) as e:
+        NMPCOptions(solver="acados")  # type: ignore[arg-type]
+    msg = str(e.value)
+    assert len(msg.splitlines()) == 1 and "'acados'" in msg
+    assert all(name in msg for name in SOLVERS)
+
+
+# e_pos of the hover test below (N = 2, H = 8, 1 s), measured: 0.0153 (ipopt, ipopt-tuned,
+# fatrop), 0.0163 (the four SQP-RTI); the bound leaves a margin of 23 % over the largest.
+E_HOVER_MAX = 0.02
+NEW_SOLVERS = [s for s in SOLVERS if s not in ("ipopt", "sqp-rti")]
+
+
+@pytest.mark.parametrize("solver", NEW_SOLVERS)
+def test_new_solvers_build_and_track(solver: str) -> None:
+    """Each configuration builds and its closed loop converges onto the hover reference."""
+    plant, X0, ref = _hover(2)
+    ctl = NMPC(2, ref, 0.02, options=NMPCOptions(horizon=8, solver=solver))  # type: ignore[arg-type]
+    res = flatswarm.simulate(plant, ctl, X0, ref, t1=1.0, dt=0.02)
+    assert res.errors[-1].max() < 2e-3
+    assert res.e_pos < E_HOVER_MAX
+    assert np.all(res.diagnostics["success"] == 1.0)
+
+
+def test_ipopt_tuned_within_2x_of_converged() -> None:
+    """The tuned IPOPT's tolerance costs at most 2x in e_pos against IPOPT at tol 1e-10."""
+    plant, X0, ref = _hover(2)
+    e = {}
+    for tol in (None, 1e-10):
+        ctl = NMPC(2, ref, 0.02, options=NMPCOptions(horizon=8, solver="ipopt-tuned", tol=tol))
+        e[tol] = flatswarm.simulate(plant, ctl, X0, ref, t1=1.0, dt=0.02).e_pos
+    assert e[None] <= 2.0 * e[1e-10]
 
 
 def test_nmpc_dt_and_shape_mismatch() -> None:

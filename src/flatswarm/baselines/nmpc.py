@@ -3,7 +3,9 @@
 Multiple shooting over H steps of the plant's own RK4 at the control period τ, decision variables
 (X_0, U_0, X_1, …, X_H) with u = (T̈, τ) the plant's input, solved by IPOPT warm-started from the
 shifted previous solution (or, with ``solver="sqp-rti"``, one SQP iteration of CasADi's
-``sqpmethod`` with ``qrqp``: a real-time iteration). The model's downwash is the appendix's
+``sqpmethod`` with ``qrqp``: a real-time iteration; :data:`SOLVERS` lists the tuned IPOPT, fatrop
+and the RTI variants with HPIPM, qpOASES and OSQP, ``benchmarks/bench_nmpc.py`` times them side
+by side). The model's downwash is the appendix's
 closed form evaluated on CasADi symbols through :func:`~flatswarm.systems.force_formula`, the
 function the JAX plant uses, so the two cannot drift apart (tests compare the vector fields).
 
@@ -31,7 +33,24 @@ from ..control import AbstractController, Observation
 from ..systems._downwash import Ops, force_formula, torque_formula
 from ..systems._quadrotor import QuadrotorParams, load_quadrotor_params, vehicle_params
 
-Solver = Literal["ipopt", "sqp-rti"]
+Solver = Literal[
+    "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp"
+]
+#: Every solver name :class:`NMPCOptions` accepts (see its docstring).
+SOLVERS: tuple[str, ...] = (
+    "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp"
+)  # fmt: skip
+#: The QP solver of each SQP-RTI variant.
+_RTI_QP = {"sqp-rti": "qrqp", "sqp-rti-hpipm": "hpipm", "sqp-rti-qpoases": "qpoases",
+           "sqp-rti-osqp": "osqp"}  # fmt: skip
+#: Solvers whose NLP fixes X_0 by bounds (no initial-state constraint in g).
+_FIXED_X0 = ("fatrop", "sqp-rti-hpipm")
+#: Interior-point tolerance when NMPCOptions.tol is None.
+_TOL = {"ipopt": 1e-10, "ipopt-tuned": 1e-8, "fatrop": 1e-8}
+#: Initial barrier parameter when NMPCOptions.mu_init is None. From the shifted warm start,
+#: IPOPT at 1e-9 takes 1 iteration per step where 1e-6 takes 2 and 1e-4 takes 3, at the same
+#: e_pos (benchmarks/bench_nmpc.py).
+_MU = {"ipopt": 1e-6, "ipopt-tuned": 1e-9, "fatrop": 1e-6}
 ModelKind = Literal["exact", "nominal"]
 
 #: Per-vehicle state layout, X[i].reshape(-1): (p_x, p_y, v_x, v_y, T, θ, Ṫ, ω); input (T̈, τ).
@@ -63,10 +82,26 @@ class NMPCOptions:
         horizon: H ≥ 1 steps of the control period (default 30: 0.3 s at τ = 0.01 s).
         w_pos [1/m²], w_vel [s²/m²], w_Tddot, w_tau: cost weights (see above).
         terminal: weight factor of the last stage.
-        solver: "ipopt" (default: interior point, warm-started from the shifted solution) or
-            "sqp-rti" (one SQP iteration with qrqp per step).
-        max_iter: iteration limit per step (IPOPT; SQP-RTI always does one).
-        tol: IPOPT's convergence tolerance.
+        solver: one of :data:`SOLVERS`:
+
+            - "ipopt" (default): interior point (MUMPS), warm-started from the shifted solution.
+            - "ipopt-tuned": the same NLP as an expanded SX graph, primal and dual warm start,
+              ``mu_init`` 1e-9 and ``tol`` 1e-8 (measured: one iteration per step, e_pos
+              within 2× of tol 1e-10).
+            - "fatrop": CasADi's structure-exploiting OCP interior point (``fatrop``, stage
+              structure detected from the multiple-shooting ordering).
+            - "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp": a real-time
+              iteration, one SQP step of ``sqpmethod`` per control step from the shifted warm
+              start, with the QP solver qrqp, HPIPM (Riccati, OCP structure), qpOASES or OSQP.
+        max_iter: iteration limit per step (IPOPT, fatrop; SQP-RTI always does one).
+        tol: the interior point's convergence tolerance; None (default): 1e-10 for "ipopt",
+            1e-8 for "ipopt-tuned" and "fatrop".
+        mu_init: the interior point's initial barrier parameter (default None: 1e-9 for
+            "ipopt-tuned", else 1e-6).
+        jit: compile the NLP's functions to C with the system's C compiler (``cc -O2``) at
+            build time. Measured: at N = 4, H = 30 the exact downwash's Hessian is too large
+            a C file for that (gcc had not finished after 500 s), so it is off by default and
+            fit for small problems only.
         thrust_range: bounds on T as multiples of the hover thrust m·g (T > 0 keeps the plant in
             its region).
     """
@@ -79,8 +114,10 @@ class NMPCOptions:
     terminal: float = 10.0
     solver: Solver = "ipopt"
     max_iter: int = 100
-    tol: float = 1e-10
+    tol: float | None = None
     thrust_range: tuple[float, float] = (0.05, 5.0)
+    mu_init: float | None = None
+    jit: bool = False
 
     def __post_init__(self) -> None:
         h = self.horizon
@@ -89,15 +126,21 @@ class NMPCOptions:
         if h > 1000:
             raise FlatswarmError(f"NMPC horizon must be at most 1000 steps, got {h}")
         for f in fields(self):
-            if f.name in ("horizon", "solver", "max_iter", "thrust_range"):
+            if f.name in ("horizon", "solver", "max_iter", "thrust_range", "jit"):
                 continue
             v = getattr(self, f.name)
+            if v is None and f.name in ("tol", "mu_init"):
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise FlatswarmError(f"NMPC option {f.name} must be a finite number, got {v!r}")
-            if v < 0 or (v == 0 and f.name in ("w_pos", "tol", "terminal")):
+            if v < 0 or (v == 0 and f.name in ("w_pos", "tol", "terminal", "mu_init")):
                 raise FlatswarmError(f"NMPC option {f.name} must be positive, got {v!r}")
-        if self.solver not in ("ipopt", "sqp-rti"):
-            raise FlatswarmError(f"NMPC solver must be 'ipopt' or 'sqp-rti', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise FlatswarmError(
+                f"NMPC solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}"
+            )
+        if not isinstance(self.jit, bool):
+            raise FlatswarmError(f"NMPC option jit must be True or False, got {self.jit!r}")
         it = self.max_iter
         if isinstance(it, bool) or not isinstance(it, int) or it < 1:
             raise FlatswarmError(f"NMPC max_iter must be an integer >= 1, got {it!r}")
@@ -211,7 +254,8 @@ class NMPC(AbstractController):
     def sizes(self) -> tuple[int, int]:
         """(number of decision variables, number of equality constraints)."""
         H, nx, nu = self.options.horizon, NX * self.n, NU * self.n
-        return (H * (nx + nu) + nx, (H + 1) * nx)
+        ng = H * nx if self.options.solver in _FIXED_X0 else (H + 1) * nx
+        return (H * (nx + nu) + nx, ng)
 
     def _build(self) -> None:
         ca = _casadi()
@@ -231,13 +275,17 @@ class NMPC(AbstractController):
         par = ca.SX.sym("par", nx + H * 4 * n)
         Xs = [w[k * (nx + nu) : k * (nx + nu) + nx] for k in range(H + 1)]
         Us = [w[k * (nx + nu) + nx : (k + 1) * (nx + nu)] for k in range(H)]
-        g = [Xs[0] - par[:nx]]
+        # The OCP-structured solvers (fatrop, HPIPM) take x_0 as bounds lbx = ubx = x(t): their
+        # stage detection wants only the gaps in g; the others keep the constraint X_0 = x(t).
+        fixed = o.solver in _FIXED_X0
+        g = [] if fixed else [Xs[0] - par[:nx]]
         J = 0
         wu = ca.DM(np.tile([o.w_Tddot, o.w_tau], n))
         pos = np.concatenate([[NX * i, NX * i + 1] for i in range(n)])
         vel = pos + 2
         for k in range(H):  # the horizon is unrolled symbolically, once, by CasADi
-            g.append(Xs[k + 1] - F(Xs[k], Us[k]))
+            gap = Xs[k + 1] - F(Xs[k], Us[k])  # fatrop's sign; HPIPM's is the opposite
+            g.append(-gap if o.solver == "sqp-rti-hpipm" else gap)
             ref = par[nx + k * 4 * n : nx + (k + 1) * 4 * n]
             wk = o.terminal if k == H - 1 else 1.0
             ep = Xs[k + 1][pos.tolist()] - ref[: 2 * n]
@@ -245,36 +293,10 @@ class NMPC(AbstractController):
             J += wk * (o.w_pos * ca.sumsqr(ep) + o.w_vel * ca.sumsqr(ev))
             J += ca.sumsqr(ca.sqrt(wu) * Us[k])
         nlp = {"x": w, "p": par, "f": J, "g": ca.vertcat(*g)}
-        if o.solver == "ipopt":
-            opts = {
-                "print_time": False,
-                "error_on_fail": False,
-                "ipopt": {
-                    "print_level": 0,
-                    "sb": "yes",
-                    "max_iter": o.max_iter,
-                    "tol": o.tol,
-                    "acceptable_tol": 1e3 * o.tol,
-                    "warm_start_init_point": "yes",
-                    "warm_start_bound_push": 1e-9,
-                    "warm_start_mult_bound_push": 1e-9,
-                    "mu_init": 1e-6,
-                },
-            }
-            solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
-        else:
-            opts = {
-                "print_time": False,
-                "error_on_fail": False,
-                "max_iter": 1,
-                "print_header": False,
-                "print_iteration": False,
-                "print_status": False,
-                "qpsol": "qrqp",
-                "qpsol_options": {"print_iter": False, "print_header": False,
-                                  "error_on_fail": False},
-            }  # fmt: skip
-            solver = ca.nlpsol("nmpc", "sqpmethod", nlp, opts)
+        name, opts = self._plugin(o, H, nx, nu)
+        if o.solver == "fatrop":
+            opts["equality"] = [True] * (H * nx)
+        solver = ca.nlpsol("nmpc", name, nlp, opts)
         # Thrust bounds on every predicted state (k ≥ 1); everything else is free.
         lbw = np.full(self.sizes[0], -np.inf)
         ubw = np.full(self.sizes[0], np.inf)
@@ -284,7 +306,49 @@ class NMPC(AbstractController):
             at = k * (nx + nu) + NX * np.arange(n) + 4
             lbw[at] = o.thrust_range[0] * hover
             ubw[at] = o.thrust_range[1] * hover
-        self._solver.update(solver=solver, lbw=lbw, ubw=ubw, nx=nx, nu=nu)
+        self._solver.update(solver=solver, lbw=lbw, ubw=ubw, nx=nx, nu=nu, fixed=fixed)
+
+    @staticmethod
+    def _plugin(o: NMPCOptions, H: int, nx: int, nu: int) -> tuple[str, dict[str, Any]]:
+        """The nlpsol plugin and its options for ``o.solver``."""
+        tol = o.tol if o.tol is not None else _TOL.get(o.solver, 1e-8)
+        mu = o.mu_init if o.mu_init is not None else _MU.get(o.solver, 1e-6)
+        base: dict[str, Any] = {"print_time": False, "error_on_fail": False}
+        if o.jit:
+            base.update(jit=True, compiler="shell",
+                        jit_options={"flags": ["-O2"], "verbose": False})  # fmt: skip
+        if o.solver in ("ipopt", "ipopt-tuned"):
+            ip = {
+                "print_level": 0, "sb": "yes", "max_iter": o.max_iter, "tol": tol,
+                "acceptable_tol": 1e3 * tol, "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
+                "mu_init": mu,
+            }  # fmt: skip
+            if o.solver == "ipopt-tuned":
+                ip.update(linear_solver="mumps", warm_start_slack_bound_push=1e-9,
+                          warm_start_bound_frac=1e-9, warm_start_slack_bound_frac=1e-9)  # fmt: skip
+                base["expand"] = True
+            return "ipopt", {**base, "ipopt": ip}
+        if o.solver == "fatrop":
+            fo = {"print_level": 0, "max_iter": o.max_iter, "tol": tol, "mu_init": mu}
+            return "fatrop", {**base, "expand": True, "structure_detection": "auto",
+                              "fatrop": fo}  # fmt: skip
+        qp = _RTI_QP[o.solver]
+        qpo: dict[str, Any] = {"error_on_fail": False}
+        if qp == "qrqp":
+            qpo.update(print_iter=False, print_header=False)
+        elif qp == "hpipm":
+            qpo.update(hpipm={"iter_max": 50})
+        elif qp == "qpoases":
+            qpo.update(printLevel="none", sparse=False)
+        elif qp == "osqp":
+            qpo.update(osqp={"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
+                             "max_iter": 4000, "polish": True}, warm_start_primal=True)  # fmt: skip
+        opts = {**base, "max_iter": 1, "print_header": False, "print_iteration": False,
+                "print_status": False, "qpsol": qp, "qpsol_options": qpo}  # fmt: skip
+        if o.solver != "sqp-rti":
+            opts["expand"] = True
+        return "sqpmethod", opts
 
     # -- AbstractController ---------------------------------------------------------------
     @property
@@ -302,11 +366,11 @@ class NMPC(AbstractController):
                 f"the NMPC controls {self.n} planar quadrotors (state (n, 4, 2)), the plant has "
                 f"state shape {tuple(obs.X.shape)}"
             )
-        H, nx, nu = self.options.horizon, NX * self.n, NU * self.n
+        H, nu = self.options.horizon, NU * self.n
         x0 = obs.X.reshape(-1)
         stage = jnp.concatenate([x0, jnp.zeros(nu)])
         w = jnp.concatenate([jnp.tile(stage, H), x0])
-        return NMPCState(w, jnp.zeros_like(w), jnp.zeros((H + 1) * nx))
+        return NMPCState(w, jnp.zeros_like(w), jnp.zeros(self.sizes[1]))
 
     def step(
         self, state: Any, t: Array, obs: Observation, reference: Any
@@ -357,15 +421,21 @@ class NMPC(AbstractController):
         nx, nu = s["nx"], s["nu"]
         par, w0 = np.asarray(par, np.float64), np.asarray(w0, np.float64).copy()
         w0[:nx] = par[:nx]  # the measured state replaces the predicted one
+        lbw, ubw = s["lbw"], s["ubw"]
+        if s["fixed"]:
+            lbw, ubw = lbw.copy(), ubw.copy()
+            lbw[:nx] = ubw[:nx] = par[:nx]
         t0 = time.perf_counter()
         sol = s["solver"](
-            x0=w0, p=par, lbx=s["lbw"], ubx=s["ubw"], lbg=0.0, ubg=0.0,
+            x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0,
             lam_x0=np.asarray(lam_x, np.float64), lam_g0=np.asarray(lam_g, np.float64),
         )  # fmt: skip
         ms = 1e3 * (time.perf_counter() - t0)
         st = s["solver"].stats()
-        if self.options.solver == "ipopt":
+        if self.options.solver in ("ipopt", "ipopt-tuned"):
             ok = st.get("return_status") in _IPOPT_OK
+        elif self.options.solver == "fatrop":
+            ok = bool(st.get("success", False))
         else:
             # One iteration is the method: "maximum iterations" after it is its normal end.
             status = st.get("return_status")
@@ -380,7 +450,10 @@ class NMPC(AbstractController):
         ws = np.concatenate([w[stage:], w[-stage:]])[: w.size]
         ws[-nx:] = w[-nx:]
         lxs = np.concatenate([lx[stage:], lx[-stage:]])[: lx.size]
-        lgs = np.concatenate([lg[:nx], lg[2 * nx :], lg[-nx:]])
+        if s["fixed"]:  # g: the H gaps
+            lgs = np.concatenate([lg[nx:], lg[-nx:]])
+        else:  # g: X_0 = x(t), then the gaps
+            lgs = np.concatenate([lg[:nx], lg[2 * nx :], lg[-nx:]])
         if not np.all(np.isfinite(ws)):
             ok = False
         return U, ws, lxs, lgs, np.array([ms, iters, 1.0 if ok else 0.0])
