@@ -42,6 +42,7 @@ CONFIGS: list[tuple[str, dict[str, Any]]] = [
     ("sqp-rti (qrqp, landed)", {"solver": "sqp-rti"}),
     ("sqp-rti-hpipm", {"solver": "sqp-rti-hpipm"}),
     ("sqp-rti-osqp", {"solver": "sqp-rti-osqp"}),
+    ("sqp-rti-hpipm-gn", {"solver": "sqp-rti-hpipm-gn"}),
 ]
 #: Left out of the table: measured at N = 4, it did not finish 30 steps in 85 s of CPU (dense
 #: qpOASES on the 1232-variable QP, over 2.8 s per step); it runs in the small tests.

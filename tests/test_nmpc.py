@@ -131,7 +131,8 @@ def test_nmpc_unknown_solver_is_one_line_listing_the_choices() -> None:
 
 
 # e_pos of the hover test below (N = 2, H = 8, 1 s), measured: 0.0153 (ipopt, ipopt-tuned,
-# fatrop), 0.0163 (the four SQP-RTI); the bound leaves a margin of 23 % over the largest.
+# fatrop), 0.0163 (the four exact-Hessian SQP-RTI), 0.0158 (sqp-rti-hpipm-gn); the bound leaves a
+# margin of 23 % over the largest.
 E_HOVER_MAX = 0.02
 NEW_SOLVERS = [s for s in SOLVERS if s not in ("ipopt", "sqp-rti")]
 
@@ -145,6 +146,23 @@ def test_new_solvers_build_and_track(solver: str) -> None:
     assert res.errors[-1].max() < 2e-3
     assert res.e_pos < E_HOVER_MAX
     assert np.all(res.diagnostics["success"] == 1.0)
+
+
+def test_gauss_newton_rti_is_one_qp_within_2x_of_converged() -> None:
+    """The Gauss–Newton RTI solves one QP per step (no failed one), fixes X_0 by bounds, and
+    tracks within 2x of converged IPOPT's e_pos."""
+    plant, X0, ref = _hover(2)
+    ctl = NMPC(2, ref, 0.02, options=NMPCOptions(horizon=8, solver="sqp-rti-hpipm-gn"))
+    assert ctl.sizes == (8 * 20 + 16, 8 * 16)
+    res = flatswarm.simulate(plant, ctl, X0, ref, t1=1.0, dt=0.02)
+    d = res.diagnostics
+    assert np.all(d["iterations"] == 1) and np.all(d["success"] == 1.0)
+    assert np.all(d["solve_ms"] > 0)
+    conv = NMPC(2, ref, 0.02, options=NMPCOptions(horizon=8, solver="ipopt-tuned", tol=1e-10))
+    e_conv = flatswarm.simulate(plant, conv, X0, ref, t1=1.0, dt=0.02).e_pos
+    assert res.e_pos <= 2.0 * e_conv
+    one = ctl.solve(np.asarray(X0), 0.0)  # the Python entry point takes the same path
+    assert one["success"] and one["iterations"] == 1
 
 
 def test_ipopt_tuned_within_2x_of_converged() -> None:

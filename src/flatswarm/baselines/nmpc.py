@@ -4,10 +4,11 @@ Multiple shooting over H steps of the plant's own RK4 at the control period τ, 
 (X_0, U_0, X_1, …, X_H) with u = (T̈, τ) the plant's input, solved by IPOPT warm-started from the
 shifted previous solution (or, with ``solver="sqp-rti"``, one SQP iteration of CasADi's
 ``sqpmethod`` with ``qrqp``: a real-time iteration; :data:`SOLVERS` lists the tuned IPOPT, fatrop
-and the RTI variants with HPIPM, qpOASES and OSQP, ``benchmarks/bench_nmpc.py`` times them side
-by side). The model's downwash is the appendix's
-closed form evaluated on CasADi symbols through :func:`~flatswarm.systems.force_formula`, the
-function the JAX plant uses, so the two cannot drift apart (tests compare the vector fields).
+and the RTI variants with HPIPM, qpOASES and OSQP, and "sqp-rti-hpipm-gn", a Gauss–Newton RTI
+whose QP is built here and solved by HPIPM; ``benchmarks/bench_nmpc.py`` times them side by side).
+The model's downwash is the appendix's closed form evaluated on CasADi symbols through
+:func:`~flatswarm.systems.force_formula`, the function the JAX plant uses, so the two cannot drift
+apart (tests compare the vector fields).
 
 It is an :class:`~flatswarm.control.AbstractController`, so ``flatswarm.simulate`` runs it on
 the same plant and computes e_pos the same way as for the flatness controllers: the solve is a
@@ -34,17 +35,29 @@ from ..systems._downwash import Ops, force_formula, torque_formula
 from ..systems._quadrotor import QuadrotorParams, load_quadrotor_params, vehicle_params
 
 Solver = Literal[
-    "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp"
+    "ipopt",
+    "ipopt-tuned",
+    "fatrop",
+    "sqp-rti",
+    "sqp-rti-hpipm",
+    "sqp-rti-qpoases",
+    "sqp-rti-osqp",
+    "sqp-rti-hpipm-gn",
 ]
 #: Every solver name :class:`NMPCOptions` accepts (see its docstring).
 SOLVERS: tuple[str, ...] = (
-    "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp"
+    "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases",
+    "sqp-rti-osqp", "sqp-rti-hpipm-gn",
 )  # fmt: skip
 #: The QP solver of each SQP-RTI variant.
 _RTI_QP = {"sqp-rti": "qrqp", "sqp-rti-hpipm": "hpipm", "sqp-rti-qpoases": "qpoases",
            "sqp-rti-osqp": "osqp"}  # fmt: skip
 #: Solvers whose NLP fixes X_0 by bounds (no initial-state constraint in g).
-_FIXED_X0 = ("fatrop", "sqp-rti-hpipm")
+_FIXED_X0 = ("fatrop", "sqp-rti-hpipm", "sqp-rti-hpipm-gn")
+#: The Gauss–Newton real-time iteration: its QP is built here and solved by HPIPM directly.
+_GN = "sqp-rti-hpipm-gn"
+#: Solvers whose gaps carry HPIPM's sign (F(x_k, u_k) − x_{k+1}: rows [A_k B_k −I]).
+_HPIPM_SIGN = ("sqp-rti-hpipm", "sqp-rti-hpipm-gn")
 #: Interior-point tolerance when NMPCOptions.tol is None.
 _TOL = {"ipopt": 1e-10, "ipopt-tuned": 1e-8, "fatrop": 1e-8}
 #: Initial barrier parameter when NMPCOptions.mu_init is None. From the shifted warm start,
@@ -93,6 +106,12 @@ class NMPCOptions:
             - "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases", "sqp-rti-osqp": a real-time
               iteration, one SQP step of ``sqpmethod`` per control step from the shifted warm
               start, with the QP solver qrqp, HPIPM (Riccati, OCP structure), qpOASES or OSQP.
+            - "sqp-rti-hpipm-gn": a Gauss–Newton real-time iteration. The cost is a sum of
+              squares of residuals affine in the decision variables, so its Hessian is constant
+              and exact; the QP keeps it and drops the dynamics' curvature (the exact RTI's
+              Lagrangian Hessian). Each step evaluates the gaps, their Jacobian and the cost
+              gradient once (one SX function), solves the QP with HPIPM (OCP structure, built
+              once) and takes the full step from the shifted warm start.
         max_iter: iteration limit per step (IPOPT, fatrop; SQP-RTI always does one).
         tol: the interior point's convergence tolerance; None (default): 1e-10 for "ipopt",
             1e-8 for "ipopt-tuned" and "fatrop".
@@ -285,18 +304,21 @@ class NMPC(AbstractController):
         vel = pos + 2
         for k in range(H):  # the horizon is unrolled symbolically, once, by CasADi
             gap = Xs[k + 1] - F(Xs[k], Us[k])  # fatrop's sign; HPIPM's is the opposite
-            g.append(-gap if o.solver == "sqp-rti-hpipm" else gap)
+            g.append(-gap if o.solver in _HPIPM_SIGN else gap)
             ref = par[nx + k * 4 * n : nx + (k + 1) * 4 * n]
             wk = o.terminal if k == H - 1 else 1.0
             ep = Xs[k + 1][pos.tolist()] - ref[: 2 * n]
             ev = Xs[k + 1][vel.tolist()] - ref[2 * n :]
             J += wk * (o.w_pos * ca.sumsqr(ep) + o.w_vel * ca.sumsqr(ev))
             J += ca.sumsqr(ca.sqrt(wu) * Us[k])
-        nlp = {"x": w, "p": par, "f": J, "g": ca.vertcat(*g)}
-        name, opts = self._plugin(o, H, nx, nu)
-        if o.solver == "fatrop":
-            opts["equality"] = [True] * (H * nx)
-        solver = ca.nlpsol("nmpc", name, nlp, opts)
+        if o.solver == _GN:
+            solver = self._gauss_newton(o, w, par, J, ca.vertcat(*g))
+        else:
+            nlp = {"x": w, "p": par, "f": J, "g": ca.vertcat(*g)}
+            name, opts = self._plugin(o, H, nx, nu)
+            if o.solver == "fatrop":
+                opts["equality"] = [True] * (H * nx)
+            solver = ca.nlpsol("nmpc", name, nlp, opts)
         # Thrust bounds on every predicted state (k ≥ 1); everything else is free.
         lbw = np.full(self.sizes[0], -np.inf)
         ubw = np.full(self.sizes[0], np.inf)
@@ -307,6 +329,34 @@ class NMPC(AbstractController):
             lbw[at] = o.thrust_range[0] * hover
             ubw[at] = o.thrust_range[1] * hover
         self._solver.update(solver=solver, lbw=lbw, ubw=ubw, nx=nx, nu=nu, fixed=fixed)
+
+    @staticmethod
+    def _gauss_newton(o: NMPCOptions, w: Any, par: Any, J: Any, g: Any) -> dict[str, Any]:
+        """The Gauss–Newton RTI's pieces: one function (gaps, their Jacobian, cost gradient)
+        evaluated once per step, the constant Hessian, and an HPIPM QP built once.
+
+        The cost is a sum of squares of residuals affine in w (p_k − p_ref, v_k − v_ref, u_k),
+        so its Hessian JᵀWJ is exact and constant; Gauss–Newton drops only the dynamics'
+        curvature λᵀ∇²g, the term that dominated the exact-Hessian RTI's evaluation time.
+        """
+        ca = _casadi()
+        hess = ca.hessian(J, w)[0]
+        if ca.depends_on(hess, ca.vertcat(w, par)):  # pragma: no cover - the cost is quadratic
+            raise FlatswarmError("the NMPC cost is not a least-squares sum of affine residuals")
+        fo: dict[str, Any] = {}
+        if o.jit:
+            fo.update(jit=True, compiler="shell",
+                      jit_options={"flags": ["-O2"], "verbose": False})  # fmt: skip
+        jac = ca.jacobian(g, w)
+        lin = ca.Function("lin", [w, par], [g, jac, ca.gradient(J, w)], fo)
+        h = ca.Function("h", [w, par], [hess])(0, 0)
+        # HPIPM's default residual tolerances are not reached here (50 iterations, the step then
+        # equal to qrqp's to 8e-9 at N = 2); at 1e-6 it stops after ~5 with the same step.
+        res = {k: 1e-6 for k in ("res_g_max", "res_b_max", "res_d_max", "res_m_max")}
+        qp = ca.conic("nmpc_qp", "hpipm", {"h": h.sparsity(), "a": jac.sparsity()},
+                      {"print_time": False, "error_on_fail": False,
+                       "hpipm": {"iter_max": 50, **res}})  # fmt: skip
+        return {"lin": lin, "h": h, "qp": qp}
 
     @staticmethod
     def _plugin(o: NMPCOptions, H: int, nx: int, nu: int) -> tuple[str, dict[str, Any]]:
@@ -418,13 +468,15 @@ class NMPC(AbstractController):
         self, par: Any, w0: Any, lam_x: Any, lam_g: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         s = self._solver
-        nx, nu = s["nx"], s["nu"]
+        nx = s["nx"]
         par, w0 = np.asarray(par, np.float64), np.asarray(w0, np.float64).copy()
         w0[:nx] = par[:nx]  # the measured state replaces the predicted one
         lbw, ubw = s["lbw"], s["ubw"]
         if s["fixed"]:
             lbw, ubw = lbw.copy(), ubw.copy()
             lbw[:nx] = ubw[:nx] = par[:nx]
+        if self.options.solver == _GN:
+            return self._solve_gn(par, w0, lbw, ubw)
         t0 = time.perf_counter()
         sol = s["solver"](
             x0=w0, p=par, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0,
@@ -444,6 +496,28 @@ class NMPC(AbstractController):
         w = np.asarray(sol["x"], np.float64).reshape(-1)
         lx = np.asarray(sol["lam_x"], np.float64).reshape(-1)
         lg = np.asarray(sol["lam_g"], np.float64).reshape(-1)
+        return self._shift(w, lx, lg, ms, iters, ok)
+
+    def _solve_gn(
+        self, par: np.ndarray, w0: np.ndarray, lbw: np.ndarray, ubw: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One Gauss–Newton SQP step: linearize at the shifted w0, solve the QP, take it whole."""
+        gn = self._solver["solver"]
+        t0 = time.perf_counter()
+        gk, A, grad = gn["lin"](w0, par)
+        sol = gn["qp"](h=gn["h"], g=grad, a=A, lba=-gk, uba=-gk, lbx=lbw - w0, ubx=ubw - w0)
+        ms = 1e3 * (time.perf_counter() - t0)
+        ok = bool(gn["qp"].stats().get("success", False))
+        w = w0 + np.asarray(sol["x"], np.float64).reshape(-1)
+        lx = np.asarray(sol["lam_x"], np.float64).reshape(-1)
+        lg = np.asarray(sol["lam_a"], np.float64).reshape(-1)
+        return self._shift(w, lx, lg, ms, 1.0, ok)
+
+    def _shift(
+        self, w: np.ndarray, lx: np.ndarray, lg: np.ndarray, ms: float, iters: float, ok: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        s = self._solver
+        nx, nu = s["nx"], s["nu"]
         U = w[nx : nx + nu].reshape(self.n, NU)
         # Shift by one stage for the next warm start (the last stage repeats).
         stage = nx + nu
