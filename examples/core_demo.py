@@ -18,7 +18,7 @@ def main() -> dict[str, float]:
 
     # Each unicycle is pushed by the one ahead of it (index i-1): Δ^i_2 reads x^{i-1}_1 only,
     # a strongly lower-triangular coupling on a chain graph.
-    def delta(X: jax.Array) -> jax.Array:
+    def delta(X: jax.Array, P: dict) -> jax.Array:  # P: parameters, last; {} here
         ahead = jnp.concatenate([X[:1, 0], X[:-1, 0]], axis=0)
         push = 0.2 * jnp.tanh(ahead - X[:, 0]) * (jnp.arange(n) > 0)[:, None]
         return jnp.stack([jnp.zeros_like(push), push], axis=1)

@@ -36,20 +36,21 @@ CRUISE = jnp.array([1.0, 0.0])  # cruise velocity [m/s]
 
 
 # -- the subsystem: f̄_k and its inverses h_k (Assumption 2), with per-vehicle mass ---------
-def f1(p: jax.Array, v: jax.Array, params: dict) -> jax.Array:
+# Every map takes the vehicle's parameters last, p (here {"mass": ...}).
+def f1(pos: jax.Array, v: jax.Array, p: dict) -> jax.Array:
     return v
 
 
-def f2(p: jax.Array, v: jax.Array, u: jax.Array, params: dict) -> jax.Array:
-    return u / params["mass"] - DRAG * v * jnp.linalg.norm(v)
+def f2(pos: jax.Array, v: jax.Array, u: jax.Array, p: dict) -> jax.Array:
+    return u / p["mass"] - DRAG * v * jnp.linalg.norm(v)
 
 
-def h1(p: jax.Array, w: jax.Array, params: dict) -> jax.Array:
+def h1(pos: jax.Array, w: jax.Array, p: dict) -> jax.Array:
     return w  # v = ẏ − Δ_1: flatswarm subtracts the coupling before calling h_1
 
 
-def h2(p: jax.Array, v: jax.Array, w: jax.Array, params: dict) -> jax.Array:
-    return params["mass"] * (w + DRAG * v * jnp.linalg.norm(v))
+def h2(pos: jax.Array, v: jax.Array, w: jax.Array, p: dict) -> jax.Array:
+    return p["mass"] * (w + DRAG * v * jnp.linalg.norm(v))
 
 
 vehicle = fs.PureFeedbackSystem(
@@ -64,21 +65,24 @@ def wake_profile(d: jax.Array) -> jax.Array:
     return jnp.exp(-((d[0] - 1.0) ** 2 + d[1] ** 2) / 0.5)
 
 
-def exact_pair(xj: jax.Array, xi: jax.Array) -> jax.Array:
+def exact_pair(xj: jax.Array, xi: jax.Array, pj: dict, pi: dict) -> jax.Array:
     d = xj[0] - xi[0]
     ahead = d[0] > 0.0  # j leads i; vehicle 0 leads the platoon, so the index order is acyclic
     drift = jnp.where(ahead, WAKE * wake_profile(d), 0.0) * xj[1]  # reads j's velocity x^j_2
     return jnp.stack([drift, jnp.zeros(2)])  # Δ^i_1 (positions), Δ^i_2 = 0
 
 
-def approx_pair(xj: jax.Array, xi: jax.Array, radius: float = 1.3) -> jax.Array:
+RADIUS = 1.3  # cut-off of the approximate model [m]
+
+
+def approx_pair(xj: jax.Array, xi: jax.Array, pj: dict, pi: dict) -> jax.Array:
     d = xj[0] - xi[0]
-    near = (d[0] > 0.0) & (jnp.linalg.norm(jnp.where(d[0] > 0.0, d, 1.0)) < radius)
+    near = (d[0] > 0.0) & (jnp.linalg.norm(jnp.where(d[0] > 0.0, d, 1.0)) < RADIUS)
     drift = jnp.where(near, WAKE * wake_profile(d), 0.0) * CRUISE  # positions only
     return jnp.stack([drift, jnp.zeros(2)])
 
 
-def leaders_first(key: jax.Array, n: int) -> jax.Array:
+def leaders_first(key: jax.Array, n: int, P: dict) -> jax.Array:
     """Probe states for the structure check: a platoon along x, leader first."""
     X = 0.3 * jax.random.normal(key, (n, 2, 2))
     return X.at[:, 0, 0].set(-1.0 * jnp.arange(n) + 0.1 * jax.random.uniform(key, (n,)))

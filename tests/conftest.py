@@ -21,7 +21,7 @@ def quad() -> fs.PureFeedbackSystem:
 
 def stacked_state(n: int, seed: int = 0) -> jnp.ndarray:
     """A generic quadrotor formation: index 0 highest, 0.6 m apart, near hover."""
-    return downwash_coupling().sampler(jax.random.PRNGKey(seed), n)  # type: ignore[misc]
+    return downwash_coupling().sampler(jax.random.PRNGKey(seed), n, {})  # type: ignore[misc]
 
 
 def rel_err(a: object, b: object) -> float:

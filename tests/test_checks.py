@@ -15,10 +15,10 @@ def _tank() -> fs.PureFeedbackSystem:
     # ḣ = q − √h (q = x_2), q̇ = u: the outflow √h is NaN below h = 0.
     return fs.PureFeedbackSystem(
         relative_degree=2, block_dim=1,
-        dynamics=(lambda h, q: q - jnp.sqrt(h), lambda h, q, u: u),
-        inverses=(lambda h, w: w + jnp.sqrt(h), lambda h, q, w: w),
-        name="tank", sampler=lambda key: (jnp.array([[1.0], [0.5]]), jnp.array([0.1])),
-        region=lambda x, u: x[0, 0] > 0.0, region_help=HELP,
+        dynamics=(lambda h, q, p: q - jnp.sqrt(h), lambda h, q, u, p: u),
+        inverses=(lambda h, w, p: w + jnp.sqrt(h), lambda h, q, w, p: w),
+        name="tank", sampler=lambda key, p: (jnp.array([[1.0], [0.5]]), jnp.array([0.1])),
+        region=lambda x, u, p: x[0, 0] > 0.0, region_help=HELP,
     )  # fmt: skip
 
 
@@ -63,7 +63,7 @@ def test_probe_failure_without_a_sampler_says_to_add_one() -> None:
 
 def test_a_communication_set_not_counted_is_none_not_zero() -> None:
     # A dense coupling (delta only): the Exact controller cannot count its sets.
-    def pull(X: jnp.ndarray) -> jnp.ndarray:
+    def pull(X: jnp.ndarray, P: object) -> jnp.ndarray:
         ahead = jnp.concatenate([X[:1, 0], X[:-1, 0]])
         return jnp.stack([jnp.zeros_like(ahead), 0.5 * jnp.tanh(ahead - X[:, 0])], axis=1)
 

@@ -206,8 +206,10 @@ def test_api_mistakes_get_one_clear_error() -> None:
         ctrl.view(9, [0], Z, jnp.zeros((3, 2)), capacity=3)
     with pytest.raises(fs.ShapeError, match=r"Z must have shape \(N, r, m\) = \(3, 4, 2\)"):
         ctrl.view(1, [0, 1], jnp.zeros((3, 3)), jnp.zeros((3, 2)), capacity=3)
-    flat = fs.Coupling(pair=lambda xj, xi: jnp.zeros(8), structure="strong", name="flat")
-    with pytest.raises(fs.ShapeError, match=r"flat: pair\(x_j, x_i\) must return shape \(r, m\)"):
+    flat = fs.Coupling(pair=lambda xj, xi, pj, pi: jnp.zeros(8), structure="strong", name="flat")
+    with pytest.raises(
+        fs.ShapeError, match=r"flat: pair\(x_j, x_i, p_j, p_i\) must return shape \(r, m\)"
+    ):
         fs.Network(quad, n=2, coupling=flat)
 
 

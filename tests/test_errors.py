@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,16 +75,16 @@ def test_inverse_check() -> None:
     x = jnp.array([[0.0, 1.0], [0.1, 0.0], [9.0, 0.2], [0.1, 0.3]])
     quad.check_inverses(x, jnp.array([0.5, 0.1]))
     bad = fs.PureFeedbackSystem(
-        relative_degree=1, block_dim=1, dynamics=(lambda x, u: 2.0 * u,),
-        inverses=(lambda x, w: w,),  # wrong: should be w / 2
+        relative_degree=1, block_dim=1, dynamics=(lambda x, u, p: 2.0 * u,),
+        inverses=(lambda x, w, p: w,),  # wrong: should be w / 2
     )  # fmt: skip
     with pytest.raises(fs.StructureError, match=r"h_1 does not invert f̄_1 at order k=1"):
         bad.check_inverses(jnp.zeros((1, 1)), jnp.ones(1))
     with pytest.raises(fs.StructureError, match=r"Assumption 2 fails: h_1"):
         fs.Network(bad, n=2)  # checked at construction, at sampled points
     wrong_shape = fs.PureFeedbackSystem(
-        relative_degree=2, block_dim=2, dynamics=(lambda x1, x2: x2[:1], lambda x1, x2, u: u),
-        inverses=(lambda x1, w: w, lambda x1, x2, w: w),
+        relative_degree=2, block_dim=2, dynamics=(lambda x1, x2, p: x2[:1], lambda x1, x2, u, p: u),
+        inverses=(lambda x1, w, p: w, lambda x1, x2, w, p: w),
     )  # fmt: skip
     with pytest.raises(fs.ShapeError, match=r"dynamics\[0\] \(f̄_1\) must return shape \(m,\)"):
         fs.Network(wrong_shape, n=2)
@@ -102,7 +105,7 @@ def test_broken_structure_named() -> None:
 def test_acyclicity_violation_named() -> None:
     """Same-order dependence on a later subsystem (j > i) breaks Def. 1."""
 
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         # Δ^0_1 reads x^1_2: order k+1 of a subsystem with a larger index.
         return jnp.zeros_like(X).at[0, 0].set(jnp.sin(X[1, 1]))
 
@@ -114,15 +117,15 @@ def test_acyclicity_violation_named() -> None:
 
 
 def test_acts_on_and_graph_checked() -> None:
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         return jnp.zeros_like(X).at[1, 1].set(jnp.tanh(X[0, 0]))  # acts on order 2
 
     with pytest.raises(fs.StructureError, match=r"acts_on=\(1,\) excludes order 2"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, acts_on=(1,)))
-    no_edges = fs.Coupling(delta, graph=lambda X: jnp.zeros((2, 2), bool))
+    no_edges = fs.Coupling(delta, graph=lambda X, P: jnp.zeros((2, 2), bool))
     with pytest.raises(fs.StructureError, match=r"graph\(X\) lacks edge \(j=0, i=1\)"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=no_edges)
-    wrong_row = fs.Coupling(delta, row=lambda X, i: jnp.zeros((2, 1)))
+    wrong_row = fs.Coupling(delta, row=lambda X, i, P: jnp.zeros((2, 1)))
     with pytest.raises(fs.StructureError, match=r"row\(X, i\) differs from delta\(X\)\[i\]"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=wrong_row)
 
@@ -130,12 +133,15 @@ def test_acts_on_and_graph_checked() -> None:
 def test_bad_construction() -> None:
     with pytest.raises(fs.ShapeError, match=r"n \(number of subsystems\) must be an integer >= 1"):
         fs.Network(integrator_chain(2), n=0)
+    chain = integrator_chain(2)
     with pytest.raises(fs.ShapeError, match=r"inverses must hold r = 2 callables"):
-        fs.PureFeedbackSystem(relative_degree=2, block_dim=1, dynamics=(abs, abs), inverses=(abs,))
+        fs.PureFeedbackSystem(
+            relative_degree=2, block_dim=1, dynamics=chain.dynamics, inverses=chain.inverses[:1]
+        )
     with pytest.raises(fs.StructureError, match=r"structure must be one of"):
-        fs.Coupling(lambda X: X, structure="upper")  # type: ignore[arg-type]
+        fs.Coupling(lambda X, P: X, structure="upper")  # type: ignore[arg-type]
     with pytest.raises(fs.ShapeError, match=r"delta\(X\) must return shape"):
-        fs.Network(integrator_chain(2), n=2, coupling=fs.Coupling(lambda X: X[:, :1]))
+        fs.Network(integrator_chain(2), n=2, coupling=fs.Coupling(lambda X, P: X[:, :1]))
     with pytest.raises(fs.FlatswarmError, match=r"parameter mass must be positive"):
         load_quadrotor_params(mass=-1.0)
     with pytest.raises(fs.FlatswarmError, match=r"unknown quadrotor parameter\(s\): wings"):
@@ -143,7 +149,7 @@ def test_bad_construction() -> None:
 
 
 def test_non_finite_coupling_named() -> None:
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         return jnp.zeros_like(X).at[1, 0].set(jnp.log(-jnp.abs(X[0, 0]) - 1.0))
 
     with pytest.raises(fs.NonFiniteError, match=r"non-finite at subsystem i=1, order k=1"):
@@ -153,8 +159,8 @@ def test_non_finite_coupling_named() -> None:
 def test_nan_output_is_raised_not_returned() -> None:
     """A map that yields NaN at the evaluation point raises, naming subsystem and order."""
     sub = fs.PureFeedbackSystem(
-        relative_degree=1, block_dim=1, dynamics=(lambda x, u: u,),
-        inverses=(lambda x, w: jnp.sqrt(w - 1.0),),
+        relative_degree=1, block_dim=1, dynamics=(lambda x, u, p: u,),
+        inverses=(lambda x, w, p: jnp.sqrt(w - 1.0),),
     )  # fmt: skip
     net = fs.Network(sub, n=2, validate=False)  # h_1 is no inverse; construction would say so
     with pytest.raises(fs.FlatswarmError, match=r"subsystem i=1"):
@@ -186,7 +192,7 @@ def test_altitude_order_outside_domain(qnet: fs.Network) -> None:
 
 
 def test_jet_incompatible_operation_named() -> None:
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         return jnp.zeros_like(X).at[1, 1].set(jnp.tanh(X[0, 0, 0]))
 
     with pytest.raises(
@@ -201,7 +207,7 @@ def test_placeholders_keep_valid_couplings_finite() -> None:
     """Δ^i_1 = Σ_{j<i} 0.1 / x^j_2 is finite wherever x_2 ≠ 0; the top-down pass must be too."""
     L = jnp.asarray(np.triu(np.ones((3, 3)), k=1))
 
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         d1 = L.T @ (0.1 / X[:, 1])
         return jnp.stack([d1, jnp.zeros_like(d1)], axis=1)
 
@@ -209,3 +215,75 @@ def test_placeholders_keep_valid_couplings_finite() -> None:
     net = fs.Network(integrator_chain(2, 1), n=3, coupling=fs.Coupling(delta), validate=False)
     X2, _ = net.flat_to_state(net.state_to_flat(X), jnp.ones((3, 1)))
     np.testing.assert_allclose(np.asarray(X2), np.asarray(X), atol=1e-12)
+
+
+_F = (lambda x1, x2, p: x2, lambda x1, x2, u, p: u)
+_H = (lambda x1, w, p: w, lambda x1, x2, w, p: w)
+
+
+@pytest.mark.parametrize(
+    ("make", "named"),
+    [
+        (
+            lambda: fs.PureFeedbackSystem(2, 1, (_F[0], lambda x1, x2, u: u), _H, name="cart"),
+            "cart: dynamics[1] (f_2) must take 4 positional arguments, f_2(x_1, x_2, u, p) "
+            "(the parameters come last, always; {} when there are none), but its signature is "
+            "(x1, x2, u)",
+        ),
+        (
+            lambda: fs.PureFeedbackSystem(2, 1, _F, (lambda x1, w: w, _H[1]), name="cart"),
+            "cart: inverses[0] (h_1) must take 3 positional arguments, h_1(x_1, w, p)",
+        ),
+        (
+            lambda: fs.PureFeedbackSystem(2, 1, _F, _H, name="cart", region=lambda x, u: True),
+            "cart: region must take 3 positional arguments, region(x, u, p)",
+        ),
+        (
+            lambda: fs.PureFeedbackSystem(2, 1, _F, _H, name="cart", sampler=lambda key: None),
+            "cart: sampler must take 2 positional arguments, sampler(key, p)",
+        ),
+        (
+            lambda: fs.Coupling(pair=lambda xj, xi: xj, name="spring"),
+            "spring: pair must take 4 positional arguments, pair(x_j, x_i, p_j, p_i) (the "
+            "parameters come last, always; {} when there are none), but its signature is (xj, xi)",
+        ),
+        (
+            lambda: fs.Coupling(delta=lambda X: X, name="dense"),
+            "dense: delta must take 2 positional arguments, delta(X, P)",
+        ),
+        (
+            lambda: fs.Coupling(delta=lambda X, P: X, row=lambda X, i: X[i], name="dense"),
+            "dense: row must take 3 positional arguments, row(X, i, P)",
+        ),
+        (
+            lambda: fs.Coupling(pair=lambda xj, xi, pj, pi: xj, order=lambda y: -y[1], name="dw"),
+            "dw: order must take 2 positional arguments, order(y_i, p_i) (the parameters come "
+            "last, always; {} when there are none), but its signature is (y)",
+        ),
+    ],
+    ids=["f_k", "h_k", "region", "sampler", "pair", "delta", "row", "order"],
+)
+def test_map_without_params_named_at_construction(make: Any, named: str) -> None:
+    """A map written without the trailing parameters is one ShapeError naming it, at once."""
+    with pytest.raises(fs.ShapeError, match=re.escape(named)):
+        make()
+
+
+def test_a_map_taking_params_by_default_or_by_star_is_accepted() -> None:
+    """Only the positional count is checked: ``*args`` and a defaulted ``p`` both bind."""
+
+    def shift(*args: jnp.ndarray) -> jnp.ndarray:
+        return args[-2]  # the last block: the parameters come after it
+
+    sub = fs.PureFeedbackSystem(2, 1, (shift, shift), (shift, shift), name="star",
+                                region=lambda x, u, p=None: True)  # fmt: skip
+    net = fs.Network(sub, n=2)
+    Z = jnp.arange(4.0).reshape(2, 2, 1)
+    X, U = net.flat_to_state(Z, jnp.ones((2, 1)))
+    np.testing.assert_allclose(np.asarray(X), np.asarray(Z))
+    np.testing.assert_allclose(np.asarray(U), 1.0)
+
+
+def test_uses_params_is_gone() -> None:
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'uses_params'"):
+        fs.Coupling(delta=lambda X, P: X, uses_params=True)  # type: ignore[call-arg]

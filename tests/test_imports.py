@@ -60,7 +60,7 @@ def _layer(mod: str) -> str:
 
 
 #: The core modules above ``control``: they run controllers.
-SIMULATION = ("_simulator", "_setup")
+SIMULATION = ("_simulator", "_setup", "_finish", "_factory")
 GRAPH = {_module(p): _imports(p) for p in SRC.rglob("*.py")}
 #: What each layer must never import.
 UP = {"systems", "experiments", "baselines", "interop", "runtime", "cli"}

@@ -97,13 +97,13 @@ def test_graph_helpers() -> None:
 
 
 def test_graph_as_edge_list() -> None:
-    def delta(X: jnp.ndarray) -> jnp.ndarray:  # 0 -> 1 -> 2 chain on order 1
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:  # 0 -> 1 -> 2 chain on order 1
         push = jnp.concatenate([jnp.zeros((1, 1)), jnp.tanh(X[:-1, 0])], axis=0)
         return jnp.stack([push, jnp.zeros_like(push)], axis=1)
 
     from flatswarm.systems import integrator_chain
 
-    edges = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.array([[0, 1], [1, 2]]))
+    edges = fs.Coupling(delta, structure="strong", graph=lambda X, P: jnp.array([[0, 1], [1, 2]]))
     net = fs.Network(integrator_chain(2, 1), n=3, coupling=edges)
     X = jnp.ones((3, 2, 1))
     assert net.graph(X).astype(int).tolist() == [[0, 1, 0], [0, 0, 1], [0, 0, 0]]
@@ -112,14 +112,14 @@ def test_graph_as_edge_list() -> None:
     assert net.inferred == ("acts_on", "reads")
     assert net.information_set(2, 3, X) == [1, 2]
     wide = fs.Coupling(delta, structure="strong", acts_on=(1, 2), reads={1: (1,), 2: (1, 2)},
-                       graph=lambda X: jnp.array([[0, 1], [1, 2]]))  # fmt: skip
+                       graph=lambda X, P: jnp.array([[0, 1], [1, 2]]))  # fmt: skip
     assert fs.Network(integrator_chain(2, 1), n=3, coupling=wide).information_set(2, 3, X) == [
         0, 1, 2,
     ]  # fmt: skip
-    missing = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.array([[0, 1]]))
+    missing = fs.Coupling(delta, structure="strong", graph=lambda X, P: jnp.array([[0, 1]]))
     with pytest.raises(fs.StructureError, match=r"lacks edge \(j=1, i=2\)"):
         fs.Network(integrator_chain(2, 1), n=3, coupling=missing)
-    wrong = fs.Coupling(delta, structure="strong", graph=lambda X: jnp.zeros((3, 3)))
+    wrong = fs.Coupling(delta, structure="strong", graph=lambda X, P: jnp.zeros((3, 3)))
     with pytest.raises(fs.ShapeError, match=r"boolean \(N, N\) adjacency or integer \(E, 2\)"):
         fs.Network(integrator_chain(2, 1), n=3, coupling=wrong)
 
@@ -128,7 +128,7 @@ def test_graph_sees_vanishing_first_derivative() -> None:
     """Δ^1_1 = (x^0_1)² has zero Jacobian at x^0_1 = 0, yet Ψ^1 depends on y^0 (second order)."""
     from flatswarm.systems import integrator_chain
 
-    def delta(X: jnp.ndarray) -> jnp.ndarray:
+    def delta(X: jnp.ndarray, P: object) -> jnp.ndarray:
         d = jnp.stack([jnp.zeros(()), X[0, 0, 0] ** 2])[:, None]
         return jnp.stack([d, jnp.zeros_like(d)], axis=1)
 

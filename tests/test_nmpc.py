@@ -41,7 +41,7 @@ def test_casadi_field_is_the_plant_field(model: str, torque: bool) -> None:
     _, _, field = plant.maps()
     key = jax.random.PRNGKey(3)
     for s in range(4):
-        X = downwash_coupling().sampler(jax.random.fold_in(key, s), n)  # type: ignore[misc]
+        X = downwash_coupling().sampler(jax.random.fold_in(key, s), n, {})  # type: ignore[misc]
         X = X.at[:, 0, 0].set(0.2 * X[:, 0, 0])  # inside each other's wake: F_D matters
         U = jax.random.normal(jax.random.fold_in(key, 100 + s), (n, 2))
         want = np.asarray(field(X, U, plant.params, None, None)).reshape(-1)

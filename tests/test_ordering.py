@@ -39,7 +39,7 @@ def nets() -> tuple[fs.Network, fs.Network, np.ndarray]:
 
 
 def _state() -> jax.Array:
-    X = downwash_coupling().sampler(jax.random.PRNGKey(4), N)  # type: ignore[misc]
+    X = downwash_coupling().sampler(jax.random.PRNGKey(4), N, {})  # type: ignore[misc]
     return X.at[:, 0, 0].set(0.15 * X[:, 0, 0])  # stacked closely: everyone in someone's wake
 
 

@@ -96,10 +96,6 @@ def test_params_checked() -> None:
             n=2,
             params={"mass": np.ones(2), "inertia": np.array([1.0, np.nan]), "L": np.ones(2)},
         )
-    from flatswarm.systems import integrator_chain
-
-    with pytest.raises(fs.ShapeError, match=r"neither the subsystem .* nor the coupling"):
-        fs.Network(integrator_chain(2), n=2, params={"mass": np.ones(2)})
     with pytest.raises(fs.FlatswarmError, match=r"per-vehicle parameter mass must be positive"):
         vehicle_params(n=2, mass=[1.0, -1.0])
 
@@ -119,3 +115,39 @@ def test_model_mismatch_needs_no_code() -> None:
     mismatched = fs.simulate(plant, ctrl, initial_state(sc, plant), ref, t1=1.0, dt=0.01)
     assert matched.e_pos < 1e-4
     assert mismatched.e_pos > 10 * matched.e_pos
+
+
+def _spring(xj: jax.Array, xi: jax.Array, pj: dict, pi: dict) -> jax.Array:
+    """j pulls i's velocity towards its position, over i's own mass: reads p_i["mass"]."""
+    pull = jnp.tanh(xj[0] - xi[0]) / pi["mass"]
+    return jnp.stack([jnp.zeros_like(pull), pull])
+
+
+def test_params_without_subsystem_defaults_reach_the_coupling() -> None:
+    """``Network(params=...)`` is accepted when the subsystem has no defaults: the coupling's
+    maps get the slices last, and the subsystem's maps get them too (and may ignore them)."""
+    from flatswarm.systems import integrator_chain
+
+    chain = integrator_chain(2)
+    plain = fs.Network(chain, n=2, params={"mass": np.ones(2)})
+    np.testing.assert_array_equal(np.asarray(plain.params["mass"]), [1.0, 1.0])
+    cpl = fs.Coupling(pair=_spring, structure="strong", name="spring")
+    mass = np.array([1.0, 4.0])
+    net = fs.Network(chain, n=2, coupling=cpl, params={"mass": mass})
+    X = jnp.array([[[1.0], [0.0]], [[0.0], [0.0]]])
+    D = np.asarray(cpl.eval(X, net.params))
+    np.testing.assert_allclose(D[:, 1, 0], [np.tanh(-1.0) / 1.0, np.tanh(1.0) / 4.0])
+    np.testing.assert_allclose(D[:, 0], 0.0)
+
+
+def test_coupling_reading_params_without_any_fails_at_construction() -> None:
+    """Without params the coupling gets ``{}``; reading p["mass"] from it is named at once."""
+    from flatswarm.systems import integrator_chain
+
+    cpl = fs.Coupling(pair=_spring, structure="strong", name="spring")
+    with pytest.raises(
+        fs.ShapeError,
+        match=r"spring: pair\(x_j, x_i, p_j, p_i\) reads params\['mass'\], which the network's "
+        r"parameters do not have \(keys: \[\]\); pass Network\(params=\.\.\.\)",
+    ):
+        fs.Network(integrator_chain(2), n=2, coupling=cpl)

@@ -214,7 +214,7 @@ def test_network_validates_and_round_trips(exact3: fs.Network) -> None:
     assert cpl is not None and cpl.structure == "lower" and cpl.acts_on == (2,)
     assert dict(cpl.reads or {}) == {2: (1, 3)} and exact3.inferred == ()
     for seed in range(2):
-        X = cpl.sampler(jax.random.PRNGKey(seed), 3)  # type: ignore[misc]
+        X = cpl.sampler(jax.random.PRNGKey(seed), 3, {})  # type: ignore[misc]
         X = X.at[:, 0, :2].multiply(0.3)  # inside one another's wake
         U = 0.3 * jax.random.normal(jax.random.PRNGKey(10 + seed), (3, 4))
         Z, V = exact3.state_input_to_flat(X, U)  # guarded: (Φ, Ψ)(Λ(X, U)) = (X, U) is checked
@@ -225,7 +225,7 @@ def test_network_validates_and_round_trips(exact3: fs.Network) -> None:
 
 
 def test_domain_and_order(exact3: fs.Network) -> None:
-    X = downwash3d_coupling().sampler(jax.random.PRNGKey(1), 3)  # type: ignore[misc]
+    X = downwash3d_coupling().sampler(jax.random.PRNGKey(1), 3, {})  # type: ignore[misc]
     same = X.at[1, 0, :3].set(X[0, 0, :3] + jnp.array([0.1, 0.0, 0.0]))
     with pytest.raises(fs.SingularityError, match="footprint"):
         exact3.state_to_flat(same)
@@ -273,7 +273,7 @@ def test_approximate_network_validates() -> None:
     net = fs.Network(quadrotor3d(), n=3, coupling=cpl)
     assert net.coupling is not None and net.coupling.structure == "strong"
     assert dict(net.coupling.reads or {}) == {2: (1,)} and net.stages[1] == "parallel"
-    X = cpl.sampler(jax.random.PRNGKey(5), 3)  # type: ignore[misc]
+    X = cpl.sampler(jax.random.PRNGKey(5), 3, {})  # type: ignore[misc]
     A = net.graph(X.at[:, 0, :2].set(0.0).at[2, 0, 0].set(1.5))  # 2 leaves the cylinders
     assert A[0, 1] and not A[1, 2] and not A[0, 2] and not A[1, 0]
 

@@ -30,7 +30,7 @@ def _swarm(n: int, seed: int = 0) -> jax.Array:
     """n vehicles scattered over 6 × 6 × 0.04·n m, yaw anywhere in ±20 rad, tilted and off
     hover: what a list must not be fooled by."""
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
-    X = downwash3d_coupling(P3).sampler(k1, n)  # type: ignore[misc]
+    X = downwash3d_coupling(P3).sampler(k1, n, {})  # type: ignore[misc]
     xy = 6.0 * jax.random.uniform(k2, (n, 2))
     return (
         X.at[:, 0, :2]

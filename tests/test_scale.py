@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import flatswarm as fs
-from flatswarm import _graph
+from flatswarm import _graph, _sums
 from flatswarm._neighbours import CellList, all_others
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
@@ -97,7 +97,7 @@ def test_neighbour_sums_equal_the_dense_oracle(mode: str, torque: bool) -> None:
         assert not bool(listed.neighbours.overflow(nb))  # type: ignore[union-attr]
         padded = nb._replace(src=None, dst=None, live=None)
         for got in (listed.eval(X, P, nb), listed.eval(X, P, padded),
-                    listed.blocked_delta(X, padded, P, block=16)):  # fmt: skip
+                    _sums.blocked_delta(listed, X, padded, P, block=16)):  # fmt: skip
             np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-12)
         rows = jax.vmap(lambda i, X=X, nb=padded: listed.eval_row(X, i, P, nb))(jnp.arange(n))
         np.testing.assert_allclose(np.asarray(rows), want, rtol=0, atol=1e-12)
@@ -137,7 +137,7 @@ def test_set_sizes_in_jit_equal_information_sets(structure: str, seed: int) -> N
     nb = all_others(n)
     edges = jnp.asarray(A.T)[jnp.arange(n)[:, None], nb.idx] & nb.mask
     sizes, over = jax.jit(
-        lambda i, e: _graph.set_sizes(i, e, r, reads, structure)
+        lambda i, e: _graph.information_set_sizes(i, e, r, reads, structure)
     )(nb.idx, edges)  # fmt: skip
     np.testing.assert_array_equal(np.asarray(sizes), S.sum(axis=1))
     assert not bool(over)

@@ -16,7 +16,7 @@ from flatswarm.systems import integrator_chain, unicycle
 def _spring_chain(n: int) -> fs.Coupling:
     """Flexible-joint-like chain: link i is pulled by link i−1's position, on its acceleration."""
 
-    def delta(X: jax.Array) -> jax.Array:
+    def delta(X: jax.Array, P: object) -> jax.Array:
         prev = jnp.concatenate([X[:1, 0], X[:-1, 0]], axis=0)
         pull = 0.5 * jnp.sin(prev - X[:, 0]) * (jnp.arange(n) > 0)[:, None]
         zero = jnp.zeros_like(pull)
@@ -73,7 +73,7 @@ def test_declared_structure_checked_against_pattern() -> None:
 def _strong_reading_next(n: int, where: float | None = None) -> fs.Coupling:
     """Declared strong, but Δ^i_1 reads x^{i-1}_2 (order k+1), optionally only where |x_2| > c."""
 
-    def delta(X: jax.Array) -> jax.Array:
+    def delta(X: jax.Array, P: object) -> jax.Array:
         prev = jnp.concatenate([X[:1, 1], X[:-1, 1]], axis=0)
         term = 0.3 * jnp.tanh(prev) * (jnp.arange(n) > 0)[:, None]
         if where is not None:
@@ -117,16 +117,16 @@ def test_guard_catches_a_violation_outside_the_probes() -> None:
 
 def test_inverse_right_only_where_sampled() -> None:
     # f̄_1 = x_2², h_1 = sqrt(w): an inverse only for x_2 > 0.
-    def f1(x1: jax.Array, x2: jax.Array) -> jax.Array:
+    def f1(x1: jax.Array, x2: jax.Array, p: object) -> jax.Array:
         return x2**2 + 0.1
 
-    def h1(x1: jax.Array, w: jax.Array) -> jax.Array:
+    def h1(x1: jax.Array, w: jax.Array, p: object) -> jax.Array:
         return jnp.sqrt(w - 0.1)
 
-    def f2(x1: jax.Array, x2: jax.Array, u: jax.Array) -> jax.Array:
+    def f2(x1: jax.Array, x2: jax.Array, u: jax.Array, p: object) -> jax.Array:
         return u
 
-    def h2(x1: jax.Array, x2: jax.Array, w: jax.Array) -> jax.Array:
+    def h2(x1: jax.Array, x2: jax.Array, w: jax.Array, p: object) -> jax.Array:
         return w
 
     plain = fs.PureFeedbackSystem(2, 1, (f1, f2), (h1, h2), name="square")
@@ -134,7 +134,7 @@ def test_inverse_right_only_where_sampled() -> None:
                        r"tem a sampler="):  # fmt: skip
         fs.Network(plain, n=2)
 
-    def sampler(key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def sampler(key: jax.Array, p: object) -> tuple[jax.Array, jax.Array]:
         x = jax.random.normal(key, (2, 1))
         return x.at[1].set(0.5 + jnp.abs(x[1])), jnp.zeros(1)
 
@@ -166,7 +166,7 @@ def test_heading_outside_atan2_range_is_caught() -> None:
 def test_jet_failures_name_the_culprit(where: str, make: str, primitive: str) -> None:
     if make == "coupling":
 
-        def delta(X: jax.Array) -> jax.Array:
+        def delta(X: jax.Array, P: object) -> jax.Array:
             s = jnp.sort(X[:, 0, 0])
             return jnp.zeros_like(X).at[:, 0, 0].add(0.1 * jnp.tanh(s))
 
@@ -174,14 +174,14 @@ def test_jet_failures_name_the_culprit(where: str, make: str, primitive: str) ->
         cpl: fs.Coupling | None = fs.Coupling(delta, structure="strong", name="sorted")
     else:
 
-        def f1(x1: jax.Array, x2: jax.Array) -> jax.Array:
+        def f1(x1: jax.Array, x2: jax.Array, p: object) -> jax.Array:
             return x2 + jnp.clip(x1, -1.0, 1.0)
 
-        def h1(x1: jax.Array, w: jax.Array) -> jax.Array:
+        def h1(x1: jax.Array, w: jax.Array, p: object) -> jax.Array:
             return w - jnp.clip(x1, -1.0, 1.0)
 
         sub = fs.PureFeedbackSystem(
-            2, 1, (f1, lambda x1, x2, u: u), (h1, lambda x1, x2, w: w), name="clipped"
+            2, 1, (f1, lambda x1, x2, u, p: u), (h1, lambda x1, x2, w, p: w), name="clipped"
         )
         cpl = None
     with pytest.raises(fs.StructureError, match=rf"{re.escape(where)}.*primitive '{primitive}'"):

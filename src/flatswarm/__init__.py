@@ -22,11 +22,18 @@ from ._errors import (  # noqa: E402
     SingularityError,
     StructureError,
 )
-from ._graph import ancestors, information_sets, k_hop  # noqa: E402
+from ._factory import load_setup, parse_set  # noqa: E402
+from ._graph import (  # noqa: E402
+    ancestors,
+    information_set_sizes,
+    information_sets,
+    k_hop,
+    one_hop,
+)
 from ._neighbours import CapacityError, CellList, Neighbours  # noqa: E402
 from ._network import Network  # noqa: E402
 from ._result import SimulationResult  # noqa: E402
-from ._setup import Setup, SetupSource, load_setup, parse_set  # noqa: E402
+from ._setup import Setup, SetupSource  # noqa: E402
 from ._simulator import Record, rollout, simulate  # noqa: E402
 from ._subsystem import PureFeedbackSystem  # noqa: E402
 from .control import (  # noqa: E402
@@ -67,9 +74,11 @@ __all__ = [
     "ancestors",
     "control",
     "fly",
+    "information_set_sizes",
     "information_sets",
     "k_hop",
     "load_setup",
+    "one_hop",
     "parse_set",
     "rollout",
     "run_growing",

@@ -26,8 +26,10 @@ import jax
 import jax.numpy as jnp
 from jax.experimental.jet import jet
 
+from . import _sums
 from ._coupling import Coupling
 from ._neighbours import Neighbours
+from ._signature import params_or_empty
 from ._subsystem import PureFeedbackSystem
 from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
@@ -65,7 +67,7 @@ def _vmap_sub(fn: Callable[..., Array], P: Any) -> Callable[..., Array]:
 
 def coupling_delta(cpl: Coupling, X: JointState, P: Any, mask: Mask, nb: Nb = None) -> Array:
     """Δ(X) of the whole network (over the neighbours ``nb``, if any), or of the masked one."""
-    return cpl.eval(X, P, nb) if mask is None else cpl.masked_delta(X, mask, P)
+    return cpl.eval(X, P, nb) if mask is None else _sums.masked_delta(cpl, X, mask, P)
 
 
 def neighbours_for(cpl: Coupling | None, Y: Array, mask: Mask, nb: Nb) -> Nb:
@@ -81,7 +83,7 @@ def neighbours_for(cpl: Coupling | None, Y: Array, mask: Mask, nb: Nb) -> Nb:
 
 def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask) -> Array:
     """Δ^i(X) of the whole network, or of the masked sub-network."""
-    return cpl.eval_row(X, i, P) if mask is None else cpl.masked_row(X, i, mask, P)
+    return cpl.eval_row(X, i, P) if mask is None else _sums.masked_row(cpl, X, i, mask, P)
 
 
 def stage_kinds(sub: PureFeedbackSystem, coupling: Coupling | None) -> tuple[StageKind, ...]:
@@ -141,8 +143,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
         def top_down_nb(Xs: Array, dS: Array, P: Any, nb: Neighbours) -> Array:
             # Row i reads only its K candidates: the jet runs on gathered (K, ...) series and
             # the carry is updated in place, so one row costs O(K), not O(N).
-            N = Xs.shape[1]
-            Pn = P if P is not None else jnp.zeros(N)
+            Pn = params_or_empty(P)
 
             def body(carry: Array, i: Array) -> tuple[Array, None]:
                 idx, msk = nb.idx[i], nb.mask[i]
@@ -153,7 +154,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 def g(Xp_j: Array, Xk_j: Array, Xp_i: Array, Xk_i: Array, dp_i: Array) -> Array:
                     xj = pad_with(Xp_j, Xk_j)  # (K, r, m)
                     xi = pad_with(Xp_i[None], Xk_i[None])[0]
-                    terms = jax.vmap(lambda a, pj: cpl._pair(a, xi, pj, pi))(xj, Pj)
+                    terms = jax.vmap(lambda a, pj: _sums.pair_value(cpl, a, xi, pj, pi))(xj, Pj)
                     D_i = jnp.sum(jnp.where(msk[:, None, None], terms, 0.0), axis=0)[k - 2]
                     return own(Xp_i, dp_i - D_i, p_i)
 
@@ -162,7 +163,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 return carry.at[:, i].set(new), None
 
             init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
-            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0]))
+            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0], P))
             return out
 
         def top_down(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
@@ -199,7 +200,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
             # coupling evaluated on them (1/T, say) must stay finite. The pass runs in the acyclic
             # order: the index order, or the state's (a coupling's ``order``, read on primal y).
             init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
-            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0]))
+            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0], P))
             return out
 
         return top_down

@@ -113,7 +113,7 @@ def one_hop(coupling: Any, r: int) -> bool:
     return all(set(st) <= {1} for st in plan)
 
 
-def set_sizes(
+def information_set_sizes(
     idx: Any,
     edges: Any,
     r: int,

@@ -1,6 +1,6 @@
 """Fixed-capacity neighbour lists, built inside jit by a sorted cell list: O(N·K), never all-pairs.
 
-A pairwise coupling whose ``pair(x_j, x_i)`` vanishes outside a box of the separation
+A pairwise coupling whose ``pair(x_j, x_i, p_j, p_i)`` vanishes outside a box of the separation
 δ = y^j − y^i of the flat outputs (positions) declares that box as a :class:`CellList`. Every
 evaluation then gathers at most K candidates per subsystem instead of N.
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import NonFiniteError, ShapeError, SingularityError, StructureError
+from ._signature import check_signature, params_or_empty
 from ._types import Array
 
 #: Reciprocal condition number below which a Jacobian of Assumption 1 counts as singular.
@@ -27,19 +28,18 @@ class PureFeedbackSystem:
     Args:
         relative_degree: r ≥ 1, the number of substates.
         block_dim: m ≥ 1, the size of every substate x_k and of the input u.
-        dynamics: (f̄_1, …, f̄_r). ``f_k(x_1, …, x_{k+1}) -> (m,)``; for k = r the last argument is u.
-        inverses: (h_1, …, h_r) of Assumption 2. ``h_k(x_1, …, x_k, w) -> (m,)`` returns x_{k+1}
-            (u for k = r) such that f̄_k(x_1, …, x_k, x_{k+1}) = w.
+        dynamics: (f̄_1, …, f̄_r). ``f_k(x_1, …, x_{k+1}, p) -> (m,)``; for k = r, x_{r+1} is u.
+        inverses: (h_1, …, h_r) of Assumption 2. ``h_k(x_1, …, x_k, w, p) -> (m,)`` returns x_{k+1}
+            (u for k = r) such that f̄_k(x_1, …, x_k, x_{k+1}, p) = w.
         name: label used in messages and plots.
         params: optional default parameters of one subsystem, a pytree (e.g. ``{"mass": 1.0}``).
-            When given, every f̄_k and h_k is called with the keyword ``params=`` holding subsystem
-            i's own slice, so a :class:`Network` can give each subsystem its own values
-            (``Network(..., params=...)``, leaves with a leading N axis). Without it the maps keep
-            the plain signatures above.
-        sampler: optional ``sampler(key) -> (x (r, m), u (m,))`` drawing points of the region where
-            Assumptions 1–2 hold (e.g. positive thrust). ``Network`` checks the maps' shapes and
-            the inverses there at construction. Default: standard normal.
-        region: optional ``region(x, u) -> bool`` (with ``params=`` if the subsystem has them):
+            Every map gets subsystem i's parameters as its last positional argument ``p``, always:
+            its own slice of ``Network(..., params=...)`` (leaves with a leading N axis), else these
+            defaults, else the empty pytree ``{}``.
+        sampler: optional ``sampler(key, p) -> (x (r, m), u (m,))`` drawing points of the region
+            where Assumptions 1–2 hold (e.g. positive thrust). ``Network`` checks the maps' shapes
+            and the inverses there at construction. Default: standard normal.
+        region: optional ``region(x, u, p) -> bool``:
             False where the subsystem leaves the region its maps are meant for even though
             Assumption 1 may still hold there (e.g. thrust T ≤ 0, where h_2 picks the other
             branch). The simulator checks it on every recorded state.
@@ -55,7 +55,7 @@ class PureFeedbackSystem:
     inverses: tuple[Callable[..., Array], ...]
     name: str = "subsystem"
     params: Any = field(default=None, compare=False)
-    sampler: Callable[[Array], tuple[Array, Array]] | None = field(default=None, compare=False)
+    sampler: Callable[[Array, Any], tuple[Array, Array]] | None = field(default=None, compare=False)
     region: Callable[..., Array] | None = field(default=None, compare=False)
     region_help: str = ""
 
@@ -65,39 +65,51 @@ class PureFeedbackSystem:
             raise ShapeError(f"relative_degree must be an integer >= 1, got {r!r}")
         if not isinstance(m, (int, np.integer)) or isinstance(m, bool) or m < 1:
             raise ShapeError(f"block_dim must be an integer >= 1, got {m!r}")
-        for label, maps in (("dynamics", self.dynamics), ("inverses", self.inverses)):
+        pairs = (("dynamics", self.dynamics), ("inverses", self.inverses))
+        for label, maps in pairs:  # counts first: a missing map hides no signature error
             if not isinstance(maps, Sequence) or len(maps) != r:
                 n = len(maps) if isinstance(maps, Sequence) else type(maps).__name__
                 raise ShapeError(f"{label} must hold r = {r} callables (one per order), got {n}")
+        for label, maps in pairs:
             for k, fn in enumerate(maps, start=1):
                 if not callable(fn):
                     raise ShapeError(f"{label}[{k - 1}] (order k={k}) is not callable")
+                sym = "f" if label == "dynamics" else "h"
+                args = [f"x_{s}" for s in range(1, k + 1)]
+                args.append(("u" if k == r else f"x_{k + 1}") if label == "dynamics" else "w")
+                check_signature(
+                    fn, k + 2, f"{self.name}: {label}[{k - 1}] ({sym}_{k})",
+                    f"{sym}_{k}({', '.join(args)}, p)",
+                )  # fmt: skip
+        optional: tuple[tuple[str, Any, int, str], ...] = (
+            ("region", self.region, 3, "region(x, u, p)"),
+            ("sampler", self.sampler, 2, "sampler(key, p)"),
+        )
+        for label, given, n, form in optional:
+            if given is not None:
+                if not callable(given):
+                    raise ShapeError(f"{self.name}: {label} is not callable")
+                check_signature(given, n, f"{self.name}: {label}", form)
         object.__setattr__(self, "dynamics", tuple(self.dynamics))
         object.__setattr__(self, "inverses", tuple(self.inverses))
 
     # -- pure maps on one subsystem ---------------------------------------------------------
-    @property
-    def takes_params(self) -> bool:
-        """Whether the maps are called with ``params=``."""
-        return self.params is not None
+    def _p(self, params: Any) -> Any:
+        return params_or_empty(self.params if params is None else params)
 
     def f(self, k: int, *blocks: Array, params: Any = None) -> Array:
-        """f̄_k(x_1, …, x_{k+1}) of this subsystem (k 1-based), with its parameters if it has any."""
-        fn = self.dynamics[k - 1]
-        return jnp.asarray(fn(*blocks, params=params) if self.takes_params else fn(*blocks))
+        """f̄_k(x_1, …, x_{k+1}, p) of this subsystem (k 1-based)."""
+        return jnp.asarray(self.dynamics[k - 1](*blocks, self._p(params)))
 
     def h(self, k: int, *blocks: Array, params: Any = None) -> Array:
-        """h_k(x_1, …, x_k, w) of this subsystem (k 1-based): x_{k+1}, or u for k = r."""
-        fn = self.inverses[k - 1]
-        return jnp.asarray(fn(*blocks, params=params) if self.takes_params else fn(*blocks))
+        """h_k(x_1, …, x_k, w, p) of this subsystem (k 1-based): x_{k+1}, or u for k = r."""
+        return jnp.asarray(self.inverses[k - 1](*blocks, self._p(params)))
 
     def in_region(self, x: Array, u: Array, params: Any = None) -> Array:
-        """``region(x, u)`` as a bool scalar (True without a region); jittable."""
+        """``region(x, u, p)`` as a bool scalar (True without a region); jittable."""
         if self.region is None:
             return jnp.asarray(True)
-        p = self.params if params is None else params
-        ok = self.region(x, u, params=p) if self.takes_params else self.region(x, u)
-        return jnp.asarray(ok, bool)
+        return jnp.asarray(self.region(x, u, self._p(params)), bool)
 
     def vector_field(self, x: Array, u: Array, params: Any = None) -> Array:
         """Uncoupled f̄(x, u) for one subsystem. x: (r, m), u: (m,) -> (r, m)."""
@@ -149,10 +161,10 @@ class PureFeedbackSystem:
                     f"(reciprocal condition {rc[k]:.3g} < {rcond:g})"
                 )
 
-    def sample(self, key: Array) -> tuple[Array, Array]:
+    def sample(self, key: Array, params: Any = None) -> tuple[Array, Array]:
         """A point (x (r, m), u (m,)) from ``sampler``, or standard normal without one."""
         if self.sampler is not None:
-            return self.sampler(key)
+            return self.sampler(key, self._p(params))
         k1, k2 = jax.random.split(key)
         r, m = self.relative_degree, self.block_dim
         return (

@@ -17,16 +17,10 @@ from .._errors import FlatswarmError
 
 #: Longest line the command writes to stderr [characters].
 MESSAGE_LIMIT = 500
-
-
 #: Longest quoted command-line value in a message [characters].
 QUOTE_LIMIT = 80
-
-
 #: Most vehicles ``flatswarm demo`` takes (it prints one line per vehicle).
 DEMO_MAX_VEHICLES = 100
-
-
 #: The files ``reproduce`` writes into ``--out``, checked before it runs. Kept in step with
 #: ``experiments/_reproduce.py`` (tests/test_cli.py compares the two).
 REPRODUCE_OUTPUTS = (
@@ -38,8 +32,6 @@ REPRODUCE_OUTPUTS = (
     "crossing.gif",
     "crossing_torque.gif",
 )
-
-
 #: The files ``simulate --out`` writes.
 SIMULATE_OUTPUTS = ("result.json", "result.png", "trajectories.mcap")
 

@@ -94,7 +94,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     n = args.vehicles
     net = Network(planar_quadrotor(), n=n, coupling=downwash_coupling())
-    X = downwash_coupling().sampler(jax.random.PRNGKey(0), n)  # type: ignore[misc]
+    X = downwash_coupling().sampler(jax.random.PRNGKey(0), n, {})  # type: ignore[misc]
     Z = net.state_to_flat(X)
     X2, _ = net.flat_to_state(Z, jnp.zeros((n, 2)))
     _out(f"planar quadrotors under exact downwash, N={n}: stages {net.stages}")

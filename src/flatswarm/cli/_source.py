@@ -50,7 +50,8 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
 
 def setup_source(args: argparse.Namespace) -> Any:
     """The :class:`~flatswarm.SetupSource` the options name (see module); checked, unbuilt."""
-    from .._setup import SetupSource, parse_set
+    from .._factory import parse_set
+    from .._setup import SetupSource
 
     given = _given(args)
     system = getattr(args, "system", None) or "planar"

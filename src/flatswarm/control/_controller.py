@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _graph
+from .. import _graph, _sums
 from .._coupling import Coupling
 from .._errors import FlatswarmError, ShapeError, StructureError
 from .._neighbours import CellList, NeighbourCache, Neighbours, cache_init, cache_update
@@ -300,9 +300,9 @@ class FlatnessController(AbstractController):
         own = jnp.arange(N, dtype=jnp.int32)[:, None]
         if cpl is None:
             return own, jnp.ones((N, 1), bool)
-        struct = cpl.structure_of(X, nb)
+        struct = _sums.structure_of(cpl, X, nb)
         if _graph.one_hop(cpl, self.model.r):
-            edges = cpl.edges(X, struct, P)
+            edges = _sums.edges(cpl, X, struct, P)
         else:
             edges = struct.mask
         ids = jnp.concatenate([own, struct.idx.astype(jnp.int32)], axis=1)
@@ -328,16 +328,16 @@ class FlatnessController(AbstractController):
         lists = {}
         if nb is not None and cpl.neighbours is not None:
             lists = {"lists_overflow": cpl.neighbours.overflow(nb)}
-        valid = cpl.order_ok(X, nb, P)
+        valid = _sums.order_ok(cpl, X, nb, P)
         unknown = jnp.full(N, -1, jnp.int32)  # -1: not counted (reported as unknown)
         if not cpl.is_pairwise:
             return {"comm": unknown, "valid": valid, **lists}
         if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
             return {"comm": unknown, "valid": valid, **lists}
-        struct = cpl.structure_of(X, nb)
-        perm = None if cpl.order is None else cpl.permutation(X[:, 0])
-        sizes, over = _graph.set_sizes(
-            struct.idx, cpl.edges(X, struct, P), self.model.r, cpl.read_map(self.model.r),
+        struct = _sums.structure_of(cpl, X, nb)
+        perm = None if cpl.order is None else cpl.permutation(X[:, 0], P)
+        sizes, over = _graph.information_set_sizes(
+            struct.idx, _sums.edges(cpl, X, struct, P), self.model.r, cpl.read_map(self.model.r),
             cpl.structure, perm,
         )  # fmt: skip
         return {"comm": sizes - 1, "valid": valid, "comm_over": over, **lists}

@@ -12,9 +12,10 @@ from ._launcher import fly, vehicle_command
 from ._messages import Kind, Layouts, Rejected, decode, encode, run_hash
 from ._options import FlightOptions, parse_kill
 from ._program import MAX_VEHICLES, Program, check_setup, member_capacity
+from ._result import FlightError, FlightResult
 from ._transport import ROUTER_ABOVE, key, run_router
 from ._vehicle import run_vehicle
-from ._world import FlightError, FlightResult, run_world
+from ._world import run_world
 
 __all__ = [
     "MAX_VEHICLES",

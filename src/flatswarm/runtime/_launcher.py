@@ -25,10 +25,12 @@ from pathlib import Path
 from typing import Any
 
 from .._setup import Setup
+from ._loop import wait_roster
 from ._options import FlightOptions, default_cache_dir
 from ._program import check_setup
+from ._result import FlightResult
 from ._transport import connect_to
-from ._world import FlightResult, WorldHooks, _World, run_world, wait_roster
+from ._world import WorldHooks, _World, run_world
 
 
 class Children:

@@ -11,7 +11,7 @@ persistent cache):
   ``per_agent=True``).
 
 The world calls :meth:`Program.world_tick`: the simulator's own plant step and checks
-(:func:`flatswarm._simulator.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
+(:func:`flatswarm._plant.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _sums
 from .._errors import FlatswarmError
 from .._flatmap import build_flat_outputs
 from .._graph import one_hop
 from .._network import Network
+from .._plant import plant_checks, plant_step
 from .._setup import Setup
-from .._simulator import plant_checks, plant_step
 from ..control import AgentView, FlatnessController
 from ..control._measurement import AccelerometerObserver, Observation, ObserverState
 from ._messages import Layouts
@@ -266,8 +267,8 @@ class Program:
             # members() gives a lower-triangular model everyone (a superset); a vehicle needs
             # only its ancestors (Corollary 1): the transitive closure of G(X)'s in-edges.
             n = X.shape[0]
-            struct = cpl.structure_of(X, None)
-            edges = cpl.edges(X, struct, self.ctl.model.params) & alive[struct.idx]
+            struct = _sums.structure_of(cpl, X, None)
+            edges = _sums.edges(cpl, X, struct, self.ctl.model.params) & alive[struct.idx]
             rows = jnp.arange(n)[:, None]
             A = jnp.zeros((n, n), bool).at[rows, struct.idx].max(edges)
             for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):

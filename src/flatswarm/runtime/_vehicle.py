@@ -569,8 +569,8 @@ def run_vehicle(
     code: 0 flown, 1 the world went away or a start-up hook failed, 3 refused."""
     from .._setup import SetupSource
     from ._options import default_cache_dir
+    from ._result import refusal
     from ._transport import key, open_retrying
-    from ._world import refusal
 
     say = say or (lambda text: print(text, flush=True))
     configure_cache(cache_dir or default_cache_dir())

@@ -6,12 +6,12 @@ from .._subsystem import PureFeedbackSystem
 from .._types import Array
 
 
-def _shift(*xs: Array) -> Array:
-    return xs[-1]
+def _shift(*args: Array) -> Array:
+    return args[-2]  # the last block; the parameters (none) come after it
 
 
 def integrator_chain(relative_degree: int, block_dim: int = 1) -> PureFeedbackSystem:
-    """Chain of r integrators per output; f̄_k returns its last argument and h_k returns w."""
+    """Chain of r integrators per output; f̄_k returns x_{k+1} and h_k returns w."""
     r = relative_degree
     return PureFeedbackSystem(
         relative_degree=r,

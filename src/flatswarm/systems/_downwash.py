@@ -200,7 +200,7 @@ def downwash_coupling(
     Args:
         params: downwash constants and gravity (default: the paper's table, ρ = 1). The vehicles'
             own mass, inertia and size come from the network's per-vehicle parameters
-            (``uses_params``), so vehicles may differ.
+            (the maps' last argument), so vehicles may differ.
         mode: ``"exact"`` — every vehicle above acts with its true thrust T^j (lower-triangular:
             Δ^i_2 reads x^j_3 of j < i); ``"approximate"`` — F̂_D(δ) = F_D(δ, m^j g), only vehicles
             inside the cut-off box −δ̄ ≺ δ ≺ δ̄ (strongly lower-triangular: reads positions only).
@@ -270,7 +270,7 @@ def downwash_coupling(
             rows.append(zero)
         return jnp.stack(rows)
 
-    def graph(X: Array, params: Any = None) -> Array:
+    def graph(X: Array, P: Any) -> Array:
         pos = X[:, 0]
         A = active(pos[:, None] - pos[None, :])  # [j, i]
         return A & ~jnp.eye(X.shape[0], dtype=bool)
@@ -290,7 +290,7 @@ def downwash_coupling(
 
     hover = p.mass * g
 
-    def sampler(key: Array, n: int) -> Array:
+    def sampler(key: Array, n: int, P: Any) -> Array:
         k1, k2, k3 = jax.random.split(key, 3)
         X = 0.3 * jax.random.normal(k1, (n, 4, 2), dtype=jnp.float64)
         x = 0.4 * jax.random.normal(k2, (n,), dtype=jnp.float64)
@@ -325,10 +325,9 @@ def downwash_coupling(
         domain_help=help_text,
         sampler=sampler,
         name=name,
-        uses_params=True,
         neighbours=cells,
         pair_edge=pair_edge,
         pair_order=None if approx else pair_order,
         pair_domain=pair_domain,
-        order=(lambda y: -y[1]) if ordering == "altitude" else None,
+        order=(lambda y, p: -y[1]) if ordering == "altitude" else None,
     )

@@ -185,7 +185,7 @@ def downwash3d_coupling(
 
     Args:
         params: downwash constants and gravity (default: the packaged table, ρ = 1). Mass and
-            size come from the network's per-vehicle parameters (``uses_params``).
+            size come from the network's per-vehicle parameters (the maps' last argument).
         mode: ``"exact"`` — every vehicle above acts with its true thrust T^j (lower-triangular:
             Δ^i_2 reads x^j_3 of j < i); ``"approximate"`` — F̂_D(δ) = F_D(δ, m^j g), only from
             vehicles inside the cut-off cylinder ‖(δx, δy)‖ < R_h, 0 < δz < R_z (strongly
@@ -262,7 +262,7 @@ def downwash3d_coupling(
         acc = jnp.stack([jnp.zeros_like(F), jnp.zeros_like(F), F / pi["mass"], jnp.zeros_like(F)])
         return jnp.stack([zero, acc, zero, zero])
 
-    def graph(X: Array, params: Any = None) -> Array:
+    def graph(X: Array, P: Any) -> Array:
         pos = X[:, 0, :3]
         A = active(pos[:, None] - pos[None, :])  # [j, i]
         return A & ~jnp.eye(X.shape[0], dtype=bool)
@@ -282,7 +282,7 @@ def downwash3d_coupling(
 
     hover = p.mass * g
 
-    def sampler(key: Array, n: int) -> Array:
+    def sampler(key: Array, n: int, P: Any) -> Array:
         k1, k2, k3 = jax.random.split(key, 3)
         X = 0.3 * jax.random.normal(k1, (n, 4, 4), dtype=jnp.float64)
         xy = 0.4 * jax.random.normal(k2, (n, 2), dtype=jnp.float64)
@@ -320,10 +320,9 @@ def downwash3d_coupling(
         domain_help=help_text,
         sampler=sampler,
         name=name,
-        uses_params=True,
         neighbours=cells,
         pair_edge=pair_edge,
         pair_order=None if approx else pair_order,
         pair_domain=pair_domain,
-        order=(lambda y: -y[2]) if ordering == "altitude" else None,
+        order=(lambda y, p: -y[2]) if ordering == "altitude" else None,
     )

@@ -78,7 +78,7 @@ VEHICLE_FIELDS = ("mass", "inertia", "L")
 def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSystem:
     """The planar quadrotor as a :class:`PureFeedbackSystem`.
 
-    Its maps take ``params={"mass", "inertia", "L"}`` (one vehicle's values), so a network may mix
+    Its maps take ``p = {"mass", "inertia", "L"}`` last (one vehicle's values), so a network may mix
     vehicles; ``params`` gives the defaults and the shared gravity.
     """
     p = params if params is not None else load_quadrotor_params()
@@ -112,7 +112,7 @@ def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSyste
 
     hover = p.mass * g
 
-    def sampler(key: Array) -> tuple[Array, Array]:
+    def sampler(key: Array, params: Any) -> tuple[Array, Array]:
         # Near hover, T > 0 and |θ| < π/2: where h_2 (which picks the positive-thrust branch) is
         # the inverse.
         x = 0.3 * jax.random.normal(key, (4, 2), dtype=jnp.float64)
@@ -127,6 +127,6 @@ def planar_quadrotor(params: QuadrotorParams | None = None) -> PureFeedbackSyste
         name="planar_quadrotor",
         params=vehicle_params(p),
         sampler=sampler,
-        region=lambda x, u, params: x[2, 0] > 0,
+        region=lambda x, u, p: x[2, 0] > 0,
         region_help="thrust T > 0 (the flat map is singular at T = 0, and h_2 takes T = m‖a+g‖)",
     )

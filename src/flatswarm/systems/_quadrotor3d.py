@@ -179,7 +179,7 @@ def body_torque(x: Array, u: Array, params: dict[str, Any] | None = None) -> Arr
 def quadrotor3d(params: Quadrotor3DParams | None = None) -> PureFeedbackSystem:
     """The 3D quadrotor as a :class:`PureFeedbackSystem` (r = 4, m = 4; layout: module doc).
 
-    Its maps take ``params={"mass", "Jx", "Jy", "Jz", "L"}`` (one vehicle's values), so a
+    Its maps take ``p = {"mass", "Jx", "Jy", "Jz", "L"}`` last (one vehicle's values), so a
     network may mix vehicles; ``params`` gives the defaults and the shared gravity.
     """
     p = params if params is not None else load_quadrotor3d_params()
@@ -225,7 +225,7 @@ def quadrotor3d(params: Quadrotor3DParams | None = None) -> PureFeedbackSystem:
 
     hover = p.mass * g
 
-    def sampler(key: Array) -> tuple[Array, Array]:
+    def sampler(key: Array, params: Any) -> tuple[Array, Array]:
         # Near hover and upright (T > 0, |φ|, |θ| < π/2): where h_2's branch is the inverse.
         k1, k2 = jax.random.split(key)
         x = 0.3 * jax.random.normal(k1, (4, 4), dtype=jnp.float64)

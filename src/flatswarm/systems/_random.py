@@ -11,7 +11,7 @@ generically, so the flat map's support equals the information sets.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -46,13 +46,14 @@ def random_subsystem(seed: int, relative_degree: int, block_dim: int) -> PureFee
             b = 0.5 * jnp.tanh(Wb @ z) + 0.1 * jnp.sin(Wb @ z)
             return d, b
 
-        def f(*xs: Array, parts: Parts = parts, Q: Array = Q) -> Array:
-            d, b = parts(xs[:-1])
-            return Q @ (d * xs[-1]) + b
+        # args = (x_1, …, x_k, x_{k+1} or w, p): the parameters come last and are unused.
+        def f(*args: Array, parts: Parts = parts, Q: Array = Q) -> Array:
+            d, b = parts(args[:-2])
+            return Q @ (d * args[-2]) + b
 
-        def h(*xs: Array, parts: Parts = parts, Q: Array = Q) -> Array:
-            d, b = parts(xs[:-1])
-            return (Q.T @ (xs[-1] - b)) / d
+        def h(*args: Array, parts: Parts = parts, Q: Array = Q) -> Array:
+            d, b = parts(args[:-2])
+            return (Q.T @ (args[-2] - b)) / d
 
         dyn.append(f)
         inv.append(h)
@@ -92,7 +93,7 @@ def random_coupling(
     We = [jnp.asarray(rng.normal(size=((k + 1) * m, m))) for k in range(r)]
     same_order = structure == "lower"
 
-    def delta(X: Array) -> Array:
+    def delta(X: Array, P: Any) -> Array:
         out = []
         for k in range(r):  # orders are few: this loop is over orders, not agents
             low = X[:, : k + 1].reshape(X.shape[0], -1)  # (N, (k+1)m)
@@ -106,7 +107,7 @@ def random_coupling(
             out.append(term)
         return jnp.stack(out, axis=1)
 
-    def row(X: Array, i: Array) -> Array:
+    def row(X: Array, i: Array, P: Any) -> Array:
         out = []
         onehot = (jnp.arange(X.shape[0]) == i).astype(X.dtype)
         for k in range(r):
@@ -120,10 +121,10 @@ def random_coupling(
             out.append(term)
         return jnp.stack(out)
 
-    def graph(X: Array) -> Array:
+    def graph(X: Array, P: Any) -> Array:
         return jnp.asarray(adj)
 
-    def sampler(key: Array, n_sub: int) -> Array:
+    def sampler(key: Array, n_sub: int, P: Any) -> Array:
         return jax.random.normal(key, (n_sub, r, m), dtype=jnp.float64)
 
     return Coupling(

@@ -1,0 +1,95 @@
+"""The plant's step: RK4 with the input held, on the plant's own coupling (all pairs, a
+neighbour list, or summed block by block), and its per-step checks. Shared by :func:`simulate`
+and the runtime's world, so that both integrate the same plant."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from . import _sums
+from ._neighbours import Neighbours
+from ._network import Network
+from ._types import Array, JointInput, JointState
+
+Field = Callable[[JointState, JointInput], JointState]
+
+
+def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointState:
+    """One classical Runge–Kutta step with U held constant."""
+    k1 = field(X, U)
+    k2 = field(X + 0.5 * dt * k1, U)
+    k3 = field(X + 0.5 * dt * k2, U)
+    k4 = field(X + dt * k3, U)
+    return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rk4_stages(
+    field: Field, X: JointState, U: JointInput, dt: float
+) -> tuple[JointState, JointState]:
+    """:func:`rk4_step`'s result, the same arithmetic, and the three intermediate points where it
+    evaluates the field, (3, N, r, m): a region left within the step is seen there."""
+    k1 = field(X, U)
+    y2 = X + 0.5 * dt * k1
+    k2 = field(y2, U)
+    y3 = X + 0.5 * dt * k2
+    k3 = field(y3, U)
+    y4 = X + dt * k3
+    k4 = field(y4, U)
+    return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), jnp.stack([y2, y3, y4])
+
+
+PlantStep = Callable[..., JointState]
+
+
+def plant_step(plant: Network, dt: float, stages: bool = False) -> PlantStep:
+    """The plant's step, shared by :func:`simulate` and the runtime's world:
+    ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
+
+    ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
+    searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
+    coupling vanishes and their state is frozen), as when a vehicle dies in flight.
+    ``stages=True``: ``(X, points)``, with the step's intermediate points (:func:`rk4_stages`).
+    """
+    integrate: Callable[..., Any] = rk4_stages if stages else rk4_step
+    _, _, field_p = plant.maps()
+    P, cpl = plant.params, plant.coupling
+    fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
+
+    def step(
+        X: JointState, U: JointInput, nb: Neighbours | None = None, alive: Array | None = None
+    ) -> Any:
+        if alive is not None:
+            assert not stages
+            Xn = rk4_step(lambda Y, W: field_p(Y, W, P, alive, nb), X, U, dt)
+            return jnp.where(alive[:, None, None], Xn, X)
+
+        def field(Y: Array, W: Array) -> Array:
+            if nb is None or cpl is None:
+                return field_p(Y, W, P, None, nb)
+            # Not under jet: the coupling may be summed block by block (cache-sized).
+            return fbar(Y, W, P) + _sums.blocked_delta(cpl, Y, nb, P)
+
+        return integrate(field, X, U, dt)
+
+    return step
+
+
+def plant_checks(plant: Network) -> Callable[..., tuple[Array, Array, Array]]:
+    """``checks(X, U, nb=None) -> (finite, domain, region)``, each (N,) bool, after a step:
+    the state and input finite, inside the coupling's domain, inside the subsystem's region.
+    Domain and region are reported True where the state is not finite (that check names it),
+    but evaluated where only the input is (a controller's NaN input from outside its region)."""
+    P, cpl, sub = plant.params, plant.coupling, plant.subsystem
+    region = jax.vmap(sub.in_region, in_axes=(0, 0, None if P is None else 0))
+
+    def checks(X: JointState, U: JointInput, nb: Neighbours | None = None) -> Any:
+        xok = jnp.all(jnp.isfinite(X), axis=(1, 2))
+        ok = xok & jnp.all(jnp.isfinite(U), axis=1)
+        dom = _sums.in_domain(cpl, X, P, nb) if cpl is not None and cpl.has_domain else ok | True
+        return ok, dom | ~xok, region(X, U, P) | ~xok
+
+    return checks
