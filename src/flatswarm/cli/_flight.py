@@ -182,8 +182,8 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def add_commands(sub: Any, sim: argparse.ArgumentParser) -> None:
     """``fly``, ``world``, ``vehicle`` and ``router``; ``sim`` lends its scenario options."""
-    source_opts = [a for a in sim._actions if a.dest in (*SCENARIO_OPTIONS, "scenario", "system",
-                                                           "setup", "set")]  # fmt: skip
+    dests = (*SCENARIO_OPTIONS, "scenario", "system", "setup", "set", "disturbance_observer")
+    source_opts = [a for a in sim._actions if a.dest in dests]
 
     def command(name: str, help: str, flight: bool = True) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help)

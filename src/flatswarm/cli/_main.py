@@ -74,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--scenario", help="TOML file with the same fields (options override it)")
     sim.add_argument("--system", choices=("planar", "quadrotor3d"),
                      help="planar quadrotors (default, the paper's) or 3D quadrotors")  # fmt: skip
-    from ._source import add_setup_options
+    from ._source import add_observer_option, add_setup_options
 
+    add_observer_option(sim)
     add_setup_options(sim)
     sim.set_defaults(run=_cmd_simulate)
 
@@ -111,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     stu.add_argument("--out", help="folder for results.json and the figures")
     stu.add_argument("--json", action="store_true", help="print one JSON object on the last line")
     add_setup_options(stu)
+    add_observer_option(stu)
     stu.set_defaults(run=_cmd_study)
 
     demo = sub.add_parser("demo", help="evaluate the joint flat map on a quadrotor formation")

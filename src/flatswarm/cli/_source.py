@@ -34,8 +34,19 @@ def add_setup_options(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_observer_option(p: argparse.ArgumentParser) -> None:
+    """``--disturbance-observer BANDWIDTH``: with the scenario or a ``--setup`` factory alike."""
+    p.add_argument(
+        "--disturbance-observer", type=_c._finite, metavar="BANDWIDTH",
+        help="add a flat-space disturbance observer of this bandwidth [rad/s] on every vehicle",
+    )  # fmt: skip
+
+
 def _given(args: argparse.Namespace) -> dict[str, Any]:
     out = {}
+    bw = getattr(args, "disturbance_observer", None)
+    if bw is not None:
+        out["disturbance_observer"] = bw
     for opt in SCENARIO_OPTIONS:
         v = getattr(args, opt, None)
         if v is None or v is False:
@@ -53,6 +64,7 @@ def setup_source(args: argparse.Namespace) -> Any:
     from .._setup import SetupSource, parse_set
 
     given = _given(args)
+    bw = given.pop("disturbance_observer", None)
     system = getattr(args, "system", None) or "planar"
     if getattr(args, "setup", None):
         extra = [f"--{k.replace('_', '-')}" for k in given]
@@ -65,6 +77,11 @@ def setup_source(args: argparse.Namespace) -> Any:
                 f"argument --setup: excludes the scenario options ({', '.join(extra)}); pass "
                 "the factory's arguments with --set KEY=VALUE"
             )
+        if bw is not None:
+            from ..experiments._setups import OBSERVED
+
+            kw = {"setup": args.setup, "disturbance_observer": bw, "kwargs": parse_set(args.set)}
+            return SetupSource(OBSERVED, kw)
         return SetupSource(args.setup, parse_set(args.set))
     if getattr(args, "set", None):
         raise FlatswarmError("argument --set: needs --setup (the factory it passes arguments to)")

@@ -134,7 +134,7 @@ def _study_setup(args: argparse.Namespace) -> Any:
     output folder is made, so that a bad factory exits 2 with one line."""
     if not (args.setup or args.set):
         return None
-    from ._source import setup_source
+    from ._source import setup_source  # with --disturbance-observer: the observed factory
 
     return setup_source(args).load()
 
@@ -142,6 +142,11 @@ def _study_setup(args: argparse.Namespace) -> Any:
 def _cmd_study(args: argparse.Namespace) -> int:
     name = args.study
     setup = _study_setup(args)
+    sc = None
+    if setup is None and args.disturbance_observer is not None:
+        from ..experiments import Scenario
+
+        sc = Scenario(disturbance_observer=args.disturbance_observer)
     out = _output_folder(args.out, STUDY_OUTPUTS[name]) if args.out is not None else None
     log = None if args.quiet else _say
     if name == "gains":
@@ -155,7 +160,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
             qs = list(args.q)
         if args.loss is not None or args.sigma is not None:
             raise FlatswarmError("arguments --loss and --sigma belong to the robustness study")
-        res = run_gains(q_values=qs, quick=args.quick, progress=log, setup=setup)
+        res = run_gains(sc, q_values=qs, quick=args.quick, progress=log, setup=setup)
         text, plot = format_gains(res), lambda d: [plot_gains(res, d / "gains.png")]
     else:
         from ..experiments._robustness import format_robustness, plot_robustness, run_robustness
@@ -174,7 +179,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
                     raise FlatswarmError(f"argument --sigma: must be >= 0, got {v:g}")
             kw["sigmas"] = list(args.sigma)
         seeds = _positive_int("--seeds", args.seeds, 4096)
-        res = run_robustness(quick=args.quick, seeds=seeds, progress=log, setup=setup, **kw)
+        res = run_robustness(sc, quick=args.quick, seeds=seeds, progress=log, setup=setup, **kw)
         text, plot = format_robustness(res), lambda d: plot_robustness(res, d)
     if out is not None:
         (out / "results.json").write_text(json.dumps(res, indent=1))

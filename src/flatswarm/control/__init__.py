@@ -7,6 +7,7 @@ from ._controller import (
     FlatnessController,
     ReferenceValue,
 )
+from ._disturbance import DisturbanceGains, DisturbanceObserver, DisturbanceState
 from ._faults import LOSSY_MAX_AGENTS, LossyLinks, LossyState, NoisySensor, NoisyState
 from ._gain import LQRWeights, as_gain, brunovsky, flat_lqr_gain
 from ._measurement import (
@@ -24,6 +25,9 @@ __all__ = [
     "AccelerometerObserver",
     "AgentView",
     "ControllerState",
+    "DisturbanceGains",
+    "DisturbanceObserver",
+    "DisturbanceState",
     "FlatnessController",
     "LQRWeights",
     "LossyLinks",

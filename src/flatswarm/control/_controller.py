@@ -25,6 +25,7 @@ from .._errors import FlatswarmError, ShapeError, StructureError
 from .._neighbours import CellList, NeighbourCache, Neighbours, cache_init, cache_update
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
+from ._disturbance import DisturbanceObserver, DisturbanceState
 from ._gain import as_gain
 from ._measurement import AbstractMeasurement, ModelBased, Observation
 
@@ -40,11 +41,13 @@ class ControllerState(NamedTuple):
         dt: the control period [s].
         neighbours: the model's neighbour list (a :class:`NeighbourCache`, rebuilt when stale),
             or None for a model summed over all pairs.
+        disturbance: the disturbance observer's :class:`DisturbanceState`, or None without one.
     """
 
     measurement: Any
     dt: Array
     neighbours: NeighbourCache | None = None
+    disturbance: DisturbanceState | None = None
 
 
 class AgentView(NamedTuple):
@@ -149,6 +152,9 @@ class FlatnessController(AbstractController):
             lower-triangular model reading positions, e.g. the approximate downwash) or an
             all-pairs model (every agent then holds everyone). Default False: the whole-network
             Ψ, the same numbers (tested) at less cost.
+        disturbance: None, or a :class:`DisturbanceObserver`: each agent estimates the matched
+            disturbance d in y^(r) = v + d from what it measures and the v it applied, feeds
+            back its estimated chain and applies v − d̂ (its state: ``ControllerState.disturbance``).
 
     Attributes:
         K: the gain (m, r·m) in use.
@@ -158,6 +164,7 @@ class FlatnessController(AbstractController):
     gain: Any = None
     measurement: AbstractMeasurement | None = None
     per_agent: bool = False
+    disturbance: DisturbanceObserver | None = None
     K: np.ndarray = field(init=False, repr=False, compare=False)
     _fns: dict[str, Callable[..., Any]] = field(
         init=False, default_factory=dict, repr=False, compare=False
@@ -177,6 +184,11 @@ class FlatnessController(AbstractController):
                             guard=m.guard, seed=m.seed)  # fmt: skip
             meas = replace(meas, model=bound)
         object.__setattr__(self, "measurement", meas)
+        if self.disturbance is not None and not isinstance(self.disturbance, DisturbanceObserver):
+            raise ShapeError(
+                "disturbance must be a DisturbanceObserver (or None), got "
+                f"{type(self.disturbance).__name__}"
+            )
         f2s, s2f, _ = self.model.maps()
         self._fns["f2s"] = f2s
         self._fns["s2f"] = s2f
@@ -239,8 +251,16 @@ class FlatnessController(AbstractController):
         """The model's (N, r, m)."""
         return self.model.state_shape
 
+    @property
+    def disturbance_measured(self) -> int:
+        """q: the flat derivatives the disturbance observer reads (0: no observer)."""
+        if self.disturbance is None:
+            return 0
+        return self.disturbance.measured_orders(self.model.r, self.meas)
+
     def init(self, obs: Observation, dt: float) -> ControllerState:
-        """Initial state (the measurement's); checks the measurement fits this model and dt."""
+        """Initial state (the measurement's, and the disturbance observer's); checks that both
+        fit this model and dt."""
         check = getattr(self.meas, "check", None)
         if check is not None:
             check(self.model.r, float(dt))
@@ -250,12 +270,42 @@ class FlatnessController(AbstractController):
             cache = cache_init(cpl.neighbours, obs.X[:, 0])
         nb = None if cache is None else cache.nb
         meas = self.meas.init(obs, lambda X: self.flat_map(X, nb), dt)
-        return ControllerState(meas, jnp.asarray(dt, float), cache)
+        dist = None
+        if self.disturbance is not None:
+            q = self.disturbance_measured
+            gains = self.disturbance.design(self.model.r, q, float(dt))
+            Z = self.meas.flat_state(meas, obs, lambda X: self.flat_map(X, nb))
+            xi = jax.vmap(lambda z: self.disturbance.agent_init(z, q))(Z)  # type: ignore[union-attr]
+            dist = DisturbanceState(xi, jnp.zeros(Z.shape[0]), gains)
+        return ControllerState(meas, jnp.asarray(dt, float), cache, dist)
 
-    def virtual_inputs(self, Z: FlatState, reference: ReferenceValue) -> VirtualInput:
-        """v^i = v_ref − K (z^i − z_ref) for every agent, (N, m)."""
+    def virtual_inputs(
+        self, Z: FlatState, reference: ReferenceValue, dist: DisturbanceState | None = None
+    ) -> VirtualInput:
+        """v^i = v_ref − K (z^i − z_ref) for every agent, (N, m); with the disturbance
+        observer's state ``dist``, :meth:`agent_disturbed_input`'s v − d̂."""
         Zr, Vr = reference
-        return jax.vmap(self.agent_virtual_input)(Z, Zr, Vr)
+        if dist is None:
+            return jax.vmap(self.agent_virtual_input)(Z, Zr, Vr)
+        return self.disturbed_inputs(dist, Z, reference)[0]
+
+    def disturbed_inputs(
+        self, dist: DisturbanceState, Z: FlatState, reference: ReferenceValue
+    ) -> tuple[VirtualInput, DisturbanceState]:
+        """(V (N, m), next observer state): :meth:`agent_disturbed_input` for every agent."""
+        Zr, Vr = reference
+        V, (xi, age) = jax.vmap(self.agent_disturbed_input, in_axes=(0, 0, 0, 0, None))(
+            (dist.xi, dist.age), Z, Zr, Vr, dist.gains
+        )
+        return V, DisturbanceState(xi, age, dist.gains)
+
+    def next_disturbance(
+        self, state: ControllerState, Z: FlatState, reference: ReferenceValue
+    ) -> DisturbanceState | None:
+        """The disturbance observer's state for the next tick (None without one)."""
+        if state.disturbance is None:
+            return None
+        return self.disturbed_inputs(state.disturbance, Z, reference)[1]
 
     def inputs(self, Z: FlatState, V: VirtualInput, nb: Neighbours | None = None) -> JointInput:
         """U = Ψ(Z, V) of the model for the whole network, (N, m)."""
@@ -273,7 +323,7 @@ class FlatnessController(AbstractController):
             cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
         nb = None if cache is None else cache.nb
         Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
-        return Z, self.virtual_inputs(Z, reference), cache, nb
+        return Z, self.virtual_inputs(Z, reference, state.disturbance), cache, nb
 
     def step(
         self, state: ControllerState, t: Array, obs: Observation, reference: ReferenceValue
@@ -288,7 +338,8 @@ class FlatnessController(AbstractController):
         U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
         meas = self.meas.update(state.measurement, obs, V, state.dt)
         info = {"Z": Z, "V": V, **self.comm_info(obs.X, nb)}
-        return U, ControllerState(meas, state.dt, cache), info
+        dist = self.next_disturbance(state, Z, reference)
+        return U, ControllerState(meas, state.dt, cache, dist), info
 
     def members(self, X: Array, nb: Neighbours | None = None) -> tuple[Array, Array]:
         """Padded members (N, C) and mask of every agent's communication set, itself first.
@@ -346,6 +397,21 @@ class FlatnessController(AbstractController):
     def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:
         """One agent's v = v_ref − K (z − z_ref). z, z_ref: (r, m); v_ref: (m,) -> (m,)."""
         return v_ref - jnp.asarray(self.K) @ (z - z_ref).reshape(-1)
+
+    def agent_disturbed_input(
+        self, obs_state: tuple[Array, Array], z: Array, z_ref: Array, v_ref: Array, gains: Any
+    ) -> tuple[Array, tuple[Array, Array]]:
+        """One agent's (v − d̂ (m,), next observer state) under the disturbance observer:
+        feedback on its measured y, …, y^(q−1) and estimated rest of the chain, minus d̂.
+        obs_state: (predicted ξ (n, m), age [s] ()); z (r, m): this tick's measured flat state;
+        gains: ``DisturbanceGains``."""
+        do = self.disturbance
+        assert do is not None, "agent_disturbed_input needs a disturbance observer"
+        xi, age = obs_state
+        z_fb, d_hat, xf = do.agent_correct(xi, age, z, self.disturbance_measured, gains)
+        v = self.agent_virtual_input(z_fb, z_ref, v_ref) - d_hat
+        dt = gains.dt
+        return v, (do.agent_predict(xf, v, gains), age + dt)
 
     def _local(self, view: AgentView) -> tuple[Array, Array, Array, Array, Any, Array]:
         cpl = self.model.coupling

@@ -293,5 +293,7 @@ class LossyLinks(AbstractController):
         meas = c.meas.update(inner.measurement, obs, V, inner.dt)
         lost = jnp.sum(mask & ~got[rows, ids]).astype(jnp.int32)
         info = {"Z": Z, "V": V, **c.comm_info(obs.X, nb), "lost": lost}
-        new = LossyState(ControllerState(meas, inner.dt, cache), held_z, held_v, state.step + 1)
+        dist = c.next_disturbance(inner, Z, reference)
+        new = LossyState(ControllerState(meas, inner.dt, cache, dist), held_z, held_v,
+                         state.step + 1)  # fmt: skip
         return U, new, info

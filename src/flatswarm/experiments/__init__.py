@@ -6,7 +6,7 @@ from typing import Any
 
 from ._crossing3d import animate3d, plot3d, table3d
 from ._scenario import CONTROLLERS, MEASUREMENTS, Scenario
-from ._setups import crossing_setup, scenario_of, scenario_setup
+from ._setups import crossing_setup, observed_setup, scenario_of, scenario_setup
 from ._simulation import (
     CrossingResult,
     channels,
@@ -65,6 +65,7 @@ __all__ = [
     "format_robustness",
     "initial_state",
     "model_coupling",
+    "observed_setup",
     "overtake_figures",
     "plant_network",
     "plot3d",

@@ -76,6 +76,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "plant_reach": (0.0, 1e4, True),  # m
     "altitudes": (-1e4, 1e4, False),  # m
     "observer_bandwidth": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt with the sensor measurement
+    "disturbance_observer": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt
     "lqr_q": (*LQR_WEIGHT_RANGE, False),
     "lqr_r": (*LQR_WEIGHT_RANGE, False),
     "turn": (-360.0, 360.0, False),  # deg
@@ -255,6 +256,8 @@ class Scenario:
             reruns with a larger one on overflow; an integer fixes it (overflow is an error).
         observer_bandwidth: double pole of the jerk observer [rad/s] in (0, 1e6]; with the sensor
             measurement also ≤ 1/dt (the observer is integrated by explicit Euler).
+        disturbance_observer: None (default: none) or the bandwidth [rad/s] in (0, 1/dt] of a
+            :class:`~flatswarm.control.DisturbanceObserver` (order 1) on every vehicle.
         lqr_q, lqr_r: flat-space LQR weights, Q = q·I, R = r·I, each in ``LQR_WEIGHT_RANGE``.
         ordering: the exact model's acyclic order: "index" (default: vehicle i must stay above
             every later vehicle it interacts with, else the run is rejected) or "altitude"
@@ -301,6 +304,7 @@ class Scenario:
     system: str = "planar"
     turn: float | None = None
     nodes: int | None = None
+    disturbance_observer: float | None = None
 
     def __post_init__(self) -> None:
         vehicle = self._fill_vehicle()
@@ -345,6 +349,9 @@ class Scenario:
             object.__setattr__(self, name, _number(name, getattr(self, name)))
         if self.turn is not None:
             object.__setattr__(self, "turn", _number("turn", self.turn))
+        if self.disturbance_observer is not None:
+            bw = _number("disturbance_observer", self.disturbance_observer)
+            object.__setattr__(self, "disturbance_observer", bw)
         if self.nodes is not None:
             lo, hi = NODES_RANGE
             k = self.nodes
@@ -462,6 +469,12 @@ class Scenario:
                 f"scenario field 'observer_bandwidth' ({quote(self.observer_bandwidth)}) must be "
                 f"<= 1/dt = {1 / dt:.6g} with measurement = 'sensor' (explicit-Euler observer)"
             )
+        bw = self.disturbance_observer
+        if bw is not None and bw * dt > 1.0:
+            raise FlatswarmError(
+                f"scenario field 'disturbance_observer' ({quote(bw)}) must be <= 1/dt = "
+                f"{1 / dt:.6g} (the sampled observer needs bandwidth·dt <= 1)"
+            )
 
     def _check_size(self) -> None:
         most = self.vehicle.all_pairs_max
@@ -574,6 +587,8 @@ class Scenario:
             d["altitudes"] = list(self.altitudes)
         if "climbs" in d:
             d["climbs"] = [list(c) for c in self.climbs]
+        if self.disturbance_observer is None:
+            del d["disturbance_observer"]  # absent: the dicts (and digests) of runs without one
         return d
 
     @classmethod

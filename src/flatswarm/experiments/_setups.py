@@ -8,9 +8,10 @@ lists are sized along the reference once, when the Setup is made.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
-from .._setup import Setup, SetupSource
+from .._setup import Setup, SetupSource, load_setup
 from ._scenario import ALL_PAIRS_MAX, Scenario
 from ._simulation import (
     channels,
@@ -23,6 +24,8 @@ from ._simulation import (
 
 #: The factory reference of a scenario's Setup.
 FACTORY = "flatswarm.experiments:crossing_setup"
+#: The factory that adds a disturbance observer to another factory's Setup.
+OBSERVED = "flatswarm.experiments:observed_setup"
 
 
 def _tuples(v: Any) -> Any:
@@ -52,6 +55,29 @@ def scenario_setup(sc: Scenario) -> Setup:
 def crossing_setup(system: str = "planar", **fields: Any) -> Setup:
     """The crossing scenario's Setup from its fields (see module)."""
     return scenario_setup(scenario_of(system, **fields))
+
+
+def observed_setup(
+    setup: str, disturbance_observer: float, kwargs: dict[str, Any] | None = None
+) -> Setup:
+    """The Setup of the factory ``setup`` (called with ``kwargs``) with a
+    :class:`~flatswarm.control.DisturbanceObserver` of bandwidth ``disturbance_observer`` [rad/s]
+    added to its FlatnessController: what ``--setup F --disturbance-observer BW`` names, and what
+    every process of a flight rebuilds."""
+    from .._errors import FlatswarmError
+    from ..control import DisturbanceObserver
+
+    bw = disturbance_observer
+    if isinstance(bw, bool) or not isinstance(bw, (int, float)):
+        raise FlatswarmError(f"argument --disturbance-observer: must be a number, got {bw!r}")
+    inner = load_setup(setup, **dict(kwargs or {}))
+    ctl = flatness_controller(inner, "--disturbance-observer", "the observer is added to it")
+    observer = DisturbanceObserver(float(bw))
+    observer.check(ctl.model.r, observer.measured_orders(ctl.model.r, ctl.meas), inner.dt)
+    source = SetupSource(OBSERVED, {"setup": setup, "disturbance_observer": float(bw),
+                                    "kwargs": dict(kwargs or {})})  # fmt: skip
+    return replace(inner, controller=replace(ctl, disturbance=observer), source=source,
+                   name=f"{inner.name}, disturbance observer {float(bw):g} rad/s")  # fmt: skip
 
 
 def flatness_controller(setup: Any, study: str, why: str) -> Any:

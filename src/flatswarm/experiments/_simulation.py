@@ -28,7 +28,13 @@ from .._result import SimulationResult
 from .._simulator import Record, finish, rollout
 from .._simulator import simulate as run_simulation
 from .._types import Array
-from ..control import AccelerometerObserver, FlatnessController, LQRWeights, ModelBased
+from ..control import (
+    AccelerometerObserver,
+    DisturbanceObserver,
+    FlatnessController,
+    LQRWeights,
+    ModelBased,
+)
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")
@@ -185,7 +191,9 @@ def controller(
         else ModelBased()
     )
     weights = LQRWeights(sc.lqr_q, sc.lqr_r) if gain is None else gain
-    return FlatnessController(model, gain=weights, measurement=meas)
+    bw = sc.disturbance_observer
+    dist = None if bw is None else DisturbanceObserver(bw)
+    return FlatnessController(model, gain=weights, measurement=meas, disturbance=dist)
 
 
 def initial_state(sc: Scenario, plant: Network | None = None) -> Array:

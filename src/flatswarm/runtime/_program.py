@@ -5,7 +5,8 @@ is an argument, not a constant, so N processes share one compiled program throug
 persistent cache):
 
 * :meth:`Program.measure_model` / :meth:`Program.measure_sensor`: its flat state z^i and its
-  virtual input v^i = v_ref − K (z^i − z^i_ref);
+  virtual input v^i = v_ref − K (z^i − z^i_ref) (with a disturbance observer, the corrected
+  v^i − d̂^i and the observer's next state, which the vehicle carries from tick to tick);
 * :meth:`Program.control`: u^i = Ψ^i from the (z^j, v^j) of its members
   (:meth:`~flatswarm.FlatnessController.agent_input`, the function the simulator vmaps with
   ``per_agent=True``).
@@ -185,17 +186,47 @@ class Program:
         Zr, Vr = self.setup.reference(t)
         return Zr[i], Vr[i]
 
-    def measure_model(self, i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> Any:
-        """(z^i, v^i) from the members' states xs (K, r, m) (its Λ-information set), as one
-        (r·m + m,) array: z^i flattened, then v^i (the body of the (z, v) message)."""
+    @property
+    def observed(self) -> bool:
+        """Whether the controller has a disturbance observer (whose state a vehicle carries)."""
+        return self.ctl.disturbance is not None
 
-        def f(i: Any, ids: Any, mask: Any, xs: Any, t: Any) -> Any:
+    def disturbance_init(self) -> tuple[np.ndarray, np.float64]:
+        """A placeholder observer state (ξ (n, m), age); the first tick replaces it
+        (``fresh``)."""
+        do = self.ctl.disturbance
+        assert do is not None
+        return np.zeros((do.size(self.r, self.ctl.disturbance_measured), self.m)), np.float64(0)
+
+    def _command(self, i: Any, z: Any, t: Any, xd: Any, fresh: Any) -> tuple[Any, Any]:
+        """(v^i, next observer state) from z^i: :meth:`FlatnessController.agent_disturbed_input`
+        (the network's step, per agent), or plain feedback and ``xd`` unchanged without one."""
+        zr, vr = self._ref(i, t)
+        do = self.ctl.disturbance
+        if do is None:
+            return self.ctl.agent_virtual_input(z, zr, vr), xd
+        q = self.ctl.disturbance_measured
+        if "gains" not in self._jit:  # designed once, at the flight's period, as init does
+            self._jit["gains"] = do.design(self.r, q, self.dt)
+        xd = (jnp.where(fresh, do.agent_init(z, q), xd[0]), jnp.where(fresh, 0.0, xd[1]))
+        return self.ctl.agent_disturbed_input(xd, z, zr, vr, self._jit["gains"])
+
+    def measure_model(
+        self, i: Any, ids: Any, mask: Any, xs: Any, t: Any, xd: Any = None, fresh: Any = False
+    ) -> Any:
+        """(z^i, v^i) from the members' states xs (K, r, m) (its Λ-information set), as one
+        (r·m + m,) array: z^i flattened, then v^i (the body of the (z, v) message). With a
+        disturbance observer, ((z^i, v^i), the observer's next state) from its state ``xd``
+        (ξ (n, m), age) (``fresh``: the first tick, which starts it from z^i)."""
+
+        def f(i: Any, ids: Any, mask: Any, xs: Any, t: Any, xd: Any, fresh: Any) -> Any:
             view = AgentView(i, ids, mask, xs, jnp.zeros((xs.shape[0], self.m)))
             z = self.ctl.agent_flat_state(view)
-            zr, vr = self._ref(i, t)
-            return jnp.concatenate([z.ravel(), self.ctl.agent_virtual_input(z, zr, vr)])
+            v, xd = self._command(i, z, t, xd, fresh)
+            return jnp.concatenate([z.ravel(), v]), xd
 
-        return self._cached("measure_model", f)(i, ids, mask, xs, t)
+        zv, nxt = self._cached("measure_model", f)(i, ids, mask, xs, t, xd, fresh)
+        return zv if xd is None else (zv, nxt)
 
     def _observer(self) -> AccelerometerObserver:
         meas = self.ctl.meas
@@ -208,22 +239,25 @@ class Program:
         n = self.r - self.q + 1
         return jnp.concatenate([top[None], jnp.zeros((n - 1, self.m))], 0)
 
-    def measure_sensor(self, i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any]:
+    def measure_sensor(
+        self, i: Any, truth: Any, xi: Any, t: Any, xd: Any = None, fresh: Any = False
+    ) -> Any:
         """((z^i, v^i) as in :meth:`measure_model`, next observer estimate) from the measured
-        derivatives truth (q, m)."""
+        derivatives truth (q, m); with a disturbance observer, also its next state (a triple;
+        ``xd`` and ``fresh`` as in :meth:`measure_model`)."""
         obs_model = self._observer()
         dt = self.dt
 
-        def f(i: Any, truth: Any, xi: Any, t: Any) -> tuple[Any, Any]:
+        def f(i: Any, truth: Any, xi: Any, t: Any, xd: Any, fresh: Any) -> Any:
             obs = Observation(jnp.zeros((1, self.r, self.m)), truth[None])
             st = ObserverState(xi[None])
             z = obs_model.flat_state(st, obs, lambda X: X)[0]
-            zr, vr = self._ref(i, t)
-            v = self.ctl.agent_virtual_input(z, zr, vr)
+            v, xd = self._command(i, z, t, xd, fresh)
             nxt = obs_model.update(st, obs, v[None], dt).xi[0]
-            return jnp.concatenate([z.ravel(), v]), nxt
+            return jnp.concatenate([z.ravel(), v]), nxt, xd
 
-        return self._cached("measure_sensor", f)(i, truth, xi, t)
+        zv, nxt, xd_next = self._cached("measure_sensor", f)(i, truth, xi, t, xd, fresh)
+        return (zv, nxt) if xd is None else (zv, nxt, xd_next)
 
     def control(self, i: Any, ids: Any, mask: Any, zs: Any, vs: Any) -> Any:
         """u^i = Ψ^i from the members' (z^j, v^j) (K slots, padding masked)."""
@@ -238,14 +272,17 @@ class Program:
         z0 = np.asarray(self.setup.reference(jnp.asarray(0.0))[0])
         X0 = self.initial_state()
         zs = np.broadcast_to(z0[0], (K, r, m)).copy()
+        xd = self.disturbance_init() if self.observed else None
         if self.q:
             xi = self.observer_init(np.zeros((self.q, m)))
             jax.block_until_ready(
-                self.measure_sensor(np.int32(0), zs[0, : self.q], xi, np.float64(0.0))
+                self.measure_sensor(np.int32(0), zs[0, : self.q], xi, np.float64(0.0), xd, True)
             )
         else:
             xs = np.broadcast_to(X0[0], (K, r, m)).copy()
-            jax.block_until_ready(self.measure_model(np.int32(0), ids, mask, xs, np.float64(0.0)))
+            jax.block_until_ready(
+                self.measure_model(np.int32(0), ids, mask, xs, np.float64(0.0), xd, True)
+            )
         jax.block_until_ready(self.control(np.int32(0), ids, mask, zs, np.zeros((K, m))))
 
     # -- world ----------------------------------------------------------------------------

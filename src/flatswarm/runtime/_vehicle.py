@@ -350,6 +350,8 @@ class Vehicle:
         hold = self.opt["on_missing"] == "hold"
         end = time.monotonic() + float(self.spec["deadline_s"])
         xi = None
+        xd: Any = None  # the disturbance observer's state (with one), carried tick to tick
+        observed = p.observed
         K, r, m, rm = p.K, p.r, p.m, p.r * p.m
         coupled, dt = p.coupled, p.dt
         me = np.int32(i)
@@ -385,10 +387,16 @@ class Vehicle:
             if dead is not None:
                 members = [j for j in members if j == i or j not in dead]
             t = np.float64(tick * dt)
+            fresh = xd is None  # the disturbance observer starts from the first z^i
+            if fresh and observed:
+                xd = p.disturbance_init()
             if p.q:
                 if xi is None:
                     xi = p.observer_init(truth)
-                zv, xi_next = p.measure_sensor(me, truth, xi, t)
+                if observed:
+                    zv, xi_next, xd_next = p.measure_sensor(me, truth, xi, t, xd, fresh)
+                else:
+                    zv, xi_next = p.measure_sensor(me, truth, xi, t)
             else:
                 # Λ^i from the members' states of the motion-capture feed; padding: itself
                 xs = np.empty((K, r, m))
@@ -397,7 +405,10 @@ class Vehicle:
                 if mocap is not None:
                     c = len(mocap[0])
                     xs[:c], lam_ids[:c], mask[:c] = mocap[1], mocap[0], True
-                zv = p.measure_model(me, lam_ids, mask, xs, t)
+                if observed:
+                    zv, xd_next = p.measure_model(me, lam_ids, mask, xs, t, xd, fresh)
+                else:
+                    zv = p.measure_model(me, lam_ids, mask, xs, t)
             zv = np.asarray(zv)  # (z^i, v^i) flattened: the (z, v) message's body
             z, v = zv[:rm].reshape(r, m), zv[rm:]
             zs = np.empty((K, r, m))
@@ -436,6 +447,8 @@ class Vehicle:
             u = np.asarray(p.control(me, slot_ids, slot_mask, zs, vs))
             if p.q:
                 xi = xi_next
+            if observed:
+                xd = xd_next
             if not all(map(math.isfinite, u.tolist())):
                 self.events["nonfinite_u"] += 1
                 compute.append(monotonic() - t0)
