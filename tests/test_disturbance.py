@@ -51,6 +51,8 @@ def test_bad_settings_raise_one_clear_error() -> None:
         DisturbanceObserver(10.0, measured=0)
     with pytest.raises(fs.FlatswarmError, match=r"'warmup' must be a number of seconds"):
         DisturbanceObserver(10.0, warmup=-1.0)
+    with pytest.raises(fs.FlatswarmError, match=r"'start' must be one of steady, measurement"):
+        DisturbanceObserver(10.0, start="cold")
     with pytest.raises(fs.FlatswarmError, match=r"needs bandwidth·dt <= 1 \(at most 100 rad/s\)"):
         DisturbanceObserver(150.0).design(4, 2, 0.01)
     with pytest.raises(fs.FlatswarmError, match=r"measures 5 flat derivatives, but .* r = 4"):
@@ -66,7 +68,7 @@ def test_bad_settings_raise_one_clear_error() -> None:
 
 def test_estimates_a_constant_disturbance_on_an_exact_chain() -> None:
     """A sampled chain y⁽⁴⁾ = v + d (v = 0): ξ → (ẏ, ÿ, y⃛, d) to round-off."""
-    do = DisturbanceObserver(40.0, warmup=0.0)
+    do = DisturbanceObserver(40.0)
     dt, d = 0.01, 0.7
     g = do.design(4, 2, dt)
     # the true extended chain (y, ẏ, ÿ, y⃛, d) sampled exactly at dt
@@ -78,11 +80,26 @@ def test_estimates_a_constant_disturbance_on_an_exact_chain() -> None:
     xi = np.asarray(do.agent_init(jnp.zeros((4, 1)), 2))
     for _ in range(300):
         z = x[:4, None]
-        _, dh, xf = do.agent_correct(jnp.asarray(xi), jnp.asarray(1.0), jnp.asarray(z), 2, g)
+        _, dh, xf = do.agent_correct(jnp.asarray(xi), jnp.asarray(0.0), jnp.asarray(z), 2, g)
         xi = np.asarray(do.agent_predict(xf, jnp.zeros(1), g))
         x = F @ x
     np.testing.assert_allclose(float(dh[0]), d, rtol=1e-8)
     np.testing.assert_allclose(np.asarray(xf)[:3, 0], z[1:, 0], rtol=1e-8, atol=1e-10)
+
+
+def test_start_and_warmup() -> None:
+    z = jnp.arange(8.0).reshape(4, 2)
+    steady = DisturbanceObserver(10.0).agent_init(z, 2)
+    np.testing.assert_array_equal(np.asarray(steady), [[2, 3], [0, 0], [0, 0], [0, 0]])
+    own = DisturbanceObserver(10.0, start="measurement").agent_init(z, 2)
+    np.testing.assert_array_equal(np.asarray(own), [[2, 3], [4, 5], [6, 7], [0, 0]])
+    # half-way through a warm-up: half the estimate's correction of z, half of d̂
+    do = DisturbanceObserver(10.0, warmup=0.2)
+    g = do.design(4, 2, 0.01)
+    xi = jnp.asarray([[2.0, 3.0], [1.0, 1.0], [1.0, 1.0], [4.0, 4.0]])
+    z_fb, d_hat, _ = do.agent_correct(xi, jnp.asarray(0.1), z, 2, g)
+    np.testing.assert_allclose(np.asarray(z_fb[2:]), [[2.5, 3.0], [3.5, 4.0]])
+    np.testing.assert_allclose(np.asarray(d_hat), [2.0, 2.0])
 
 
 def test_state_travels_in_the_controller_state() -> None:

@@ -10,12 +10,16 @@ axis, on the top of that chain from the highest derivative the vehicle *measures
 and corrects the innovation y^(q−1) − ξ₀. The feedback then uses the measured y, …, y^(q−1), the
 estimated rest of the chain, and the virtual input becomes v − d̂.
 
-Start-up: the observer starts from the measurement's own higher derivatives and d̂ = 0. Where
-those are wrong (a Nominal model under steady downwash believes an acceleration 0.04 m/s² off),
-the converging estimate peaks, as every high-gain observer's does, and kicks the vehicle; the slow
-flat-space loop then takes seconds to remove the kick. So the estimates are blended in over the
-first ``warmup`` seconds, z_fb = z + σ (ẑ − z), v − σ d̂ with σ rising linearly from 0 to 1,
-while the observer already converges on the v actually applied.
+Start-up: the estimate starts from y^(q−1) measured, the unmeasured derivatives at zero and
+d̂ = 0 (``start="steady"``: the vehicle starts in steady flight or hover, as the jerk observer's
+estimate does). Starting instead from the measurement's own higher derivatives
+(``start="measurement"``) starts it wrong by exactly the model's error (a Nominal model under
+steady downwash believes an acceleration 0.04 m/s² off, a 10 % mass error ±1 m/s²): while the
+estimate converges, the feedback on it injects an impulse of K_r·e into the chain whatever the
+bandwidth (the integral of the estimate's error), which the slow flat-space loop takes seconds to
+remove. ``warmup`` > 0 blends the estimates in over that many seconds, z_fb = z + σ (ẑ − z),
+v − σ d̂ with σ rising linearly from 0 to 1, while the observer already converges on the v
+actually applied.
 
 Why the estimated chain and not the measurement's own higher derivatives: under the ``model``
 measurement a model's acceleration error e is not a disturbance on y^(r) (its effect there is ë)
@@ -42,8 +46,8 @@ from ._measurement import AbstractMeasurement, AccelerometerObserver
 
 #: Largest observer order: d and three of its derivatives (beyond, the estimate is all noise).
 MAX_ORDER = 4
-#: Default warm-up, in observer time constants 1/ω.
-WARMUP_TIMES = 6.0
+#: Where the unmeasured part of the estimate starts (see module).
+STARTS = ("steady", "measurement")
 #: Poles further out than this would be placed on an ill-conditioned observability matrix.
 POLE_MARGIN = 1e-9
 
@@ -99,14 +103,17 @@ class DisturbanceObserver:
             (default): those of a sensor measurement (its ``truth_orders``), and under the
             ``model`` measurement y and ẏ (position and velocity from motion capture, which a
             coupling acting from order 2 on, as downwash does, leaves exact).
-        warmup: seconds over which the estimates are blended in (see module); None (default):
-            ``WARMUP_TIMES`` / ω, a few of the observer's time constants; 0: from the first tick.
+        start: "steady" (default: the unmeasured derivatives start at zero) or "measurement"
+            (at the measurement's own values); see module.
+        warmup: seconds over which the estimates are blended in (default 0: from the first
+            tick; see module).
     """
 
     bandwidth: float
     order: int = 1
     measured: int | None = None
-    warmup: float | None = None
+    start: str = "steady"
+    warmup: float = 0.0
 
     def __post_init__(self) -> None:
         b = self.bandwidth
@@ -124,16 +131,16 @@ class DisturbanceObserver:
             raise FlatswarmError(
                 f"disturbance observer 'measured' must be an integer >= 1, got {q!r}"
             )
+        if self.start not in STARTS:
+            raise FlatswarmError(
+                f"disturbance observer 'start' must be one of {', '.join(STARTS)}, got "
+                f"{self.start!r}"
+            )
         w = self.warmup
-        if w is not None and (not _number(w) or w < 0):
+        if not _number(w) or w < 0:
             raise FlatswarmError(
                 f"disturbance observer 'warmup' must be a number of seconds >= 0, got {w!r}"
             )
-
-    @property
-    def warmup_s(self) -> float:
-        """The warm-up in seconds (``warmup``, or its default)."""
-        return WARMUP_TIMES / self.bandwidth if self.warmup is None else float(self.warmup)
 
     def measured_orders(self, r: int, measurement: AbstractMeasurement) -> int:
         """q for relative degree r under ``measurement`` (see ``measured``)."""
@@ -198,9 +205,11 @@ class DisturbanceObserver:
 
     # -- one agent (pure; vmapped over agents by the controller) ---------------------------
     def agent_init(self, z: Array, q: int) -> Array:
-        """ξ (n, m) at the first tick: the measurement's y^(q−1), …, y^(r−1) and d̂ = 0."""
+        """ξ (n, m) at the first tick: the measured y^(q−1), the rest as ``start`` says, d̂ = 0."""
         z = jnp.asarray(z)
-        return jnp.concatenate([z[q - 1 :], jnp.zeros((self.order, z.shape[-1]), z.dtype)], 0)
+        rest = z[q:] if self.start == "measurement" else jnp.zeros_like(z[q:])
+        tail = jnp.zeros((self.order, z.shape[-1]), z.dtype)
+        return jnp.concatenate([z[q - 1 : q], rest, tail], 0)
 
     def agent_correct(
         self, xi: Array, age: Array, z: Array, q: int, gains: DisturbanceGains
@@ -210,7 +219,7 @@ class DisturbanceObserver:
         rest estimated, both blended in over the warm-up."""
         r = z.shape[0]
         xf = xi + gains.M[:, None] * (z[q - 1] - xi[0])[None, :]
-        w = self.warmup_s
+        w = float(self.warmup)
         sigma = jnp.clip(age / w, 0.0, 1.0) if w > 0 else jnp.ones_like(age)
         z_fb = jnp.concatenate([z[:q], z[q:] + sigma * (xf[1 : r - q + 1] - z[q:])], 0)
         return z_fb, sigma * xf[r - q + 1], xf
@@ -221,4 +230,5 @@ class DisturbanceObserver:
 
     def describe(self) -> dict[str, Any]:
         """The observer's settings, for results and logs."""
-        return {"bandwidth": self.bandwidth, "order": self.order, "measured": self.measured}
+        return {"bandwidth": self.bandwidth, "order": self.order, "measured": self.measured,
+                "start": self.start, "warmup": self.warmup}  # fmt: skip
