@@ -4,9 +4,11 @@ Sections (``--only`` picks some; each is merged into the JSON as it finishes):
 
 * ``table``: the paper's N = 4 crossing, Nominal/Approximate/Exact, without and with the
   observer, under the ``model`` and the ``sensor`` measurement;
-* ``sweep``: e_pos against the bandwidth (model measurement), and the start-up warm-up off;
+* ``sweep``: e_pos against the bandwidth (model measurement);
+* ``start``: Nominal with the estimate started from the model's own derivatives instead;
 * ``mismatch``: the robustness study's mismatch rows (mass ±10 %, C_D, ρ ±20 %, all; 64 seeds)
   with the observer, both measurements;
+* ``mismatch_without``: the same rows without the observer;
 * ``noise``: the robustness study's noise rows with the observer, and the bandwidth trade-off
   at one σ (Approximate);
 * ``cutoff``: the cut-off sweep at N = 10 with and without the observer: e_pos and the mean
@@ -68,15 +70,28 @@ def sweep() -> dict[str, Any]:
         for bw in SWEEP:
             rows.append({"controller": kind, "bandwidth": bw, "e_pos": e_pos(kind, "model", bw)})
             print(json.dumps(rows[-1]), flush=True)
-    cold = {"controller": "nominal", "bandwidth": BANDWIDTH, "warmup": 0.0,
-            "e_pos": e_pos("nominal", "model", BANDWIDTH, warmup=0.0)}  # fmt: skip
-    print(json.dumps(cold), flush=True)
-    return {"rows": rows, "no_warmup": cold}
+    return {"rows": rows}
+
+
+def start() -> list[dict[str, Any]]:
+    """Nominal, model measurement, the estimate started from the model's own derivatives."""
+    rows = []
+    for bw, warmup in ((20.0, 0.0), (40.0, 0.0), (80.0, 0.0), (40.0, 0.15)):
+        e = e_pos("nominal", "model", bw, start="measurement", warmup=warmup)
+        rows.append({"controller": "nominal", "bandwidth": bw, "start": "measurement",
+                     "warmup": warmup, "e_pos": e})  # fmt: skip
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
 
 
 def mismatch() -> dict[str, Any]:
     res = run_robustness(Scenario(disturbance_observer=BANDWIDTH), axes=("mismatch",))
     return {"bandwidth": BANDWIDTH, "rows": res["mismatch"]}
+
+
+def mismatch_without() -> dict[str, Any]:
+    """The same mismatch rows without the observer (the baseline of ``mismatch``)."""
+    return {"rows": run_robustness(axes=("mismatch",))["mismatch"]}
 
 
 def noise() -> dict[str, Any]:
@@ -158,8 +173,8 @@ def figure(data: dict[str, Any]) -> None:
     fig.savefig(FIG, dpi=110)
 
 
-SECTIONS = {"table": table, "sweep": sweep, "mismatch": mismatch, "noise": noise,
-            "cutoff": cutoff}  # fmt: skip
+SECTIONS = {"table": table, "sweep": sweep, "start": start, "mismatch": mismatch,
+            "mismatch_without": mismatch_without, "noise": noise, "cutoff": cutoff}  # fmt: skip
 
 
 def main() -> None:

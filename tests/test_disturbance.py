@@ -185,3 +185,15 @@ def test_fly_with_observer_matches_simulate(measurement: str) -> None:
     ref = simulate(sc, record=True)
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert res.e_pos == pytest.approx(ref.e_pos, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_robustness_mass_row_with_observer() -> None:
+    from flatswarm.experiments import run_robustness
+
+    res = run_robustness(Scenario(disturbance_observer=DEFAULT_BW), axes=("mismatch",))
+    rows = [r for r in res["mismatch"] if r["measurement"] == "model" and r["mismatch"] == "mass"]
+    assert len(rows) == 3
+    for row in rows:
+        assert row["seeds"] == 64 and row["failures"] == 0
+        assert row["e_pos_median"] <= 1e-2
