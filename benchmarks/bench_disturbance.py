@@ -11,6 +11,7 @@ Sections (``--only`` picks some; each is merged into the JSON as it finishes):
 * ``mismatch_without``: the same rows without the observer;
 * ``noise``: the robustness study's noise rows with the observer, and the bandwidth trade-off
   at one σ (Approximate);
+* ``noise_without``: the noise rows without the observer;
 * ``cutoff``: the cut-off sweep at N = 10 with and without the observer: e_pos and the mean
   communication set against δ̄.
 
@@ -44,8 +45,12 @@ OUT = Path(__file__).parent / "results" / "disturbance.json"
 FIG = Path(__file__).parents[1] / "docs" / "figures" / "disturbance.png"
 
 
+#: Scenario fields of every N = 4 run (``--quick``: a smoke test's).
+FIELDS: dict[str, Any] = {}
+
+
 def e_pos(controller: str, measurement: str, bw: float | None, **kw: Any) -> float:
-    s = crossing_setup(controller=controller, measurement=measurement)
+    s = crossing_setup(controller=controller, measurement=measurement, **FIELDS)
     c = s.controller
     if bw is not None:
         c = replace(c, disturbance=DisturbanceObserver(bw, **kw))
@@ -106,6 +111,11 @@ def noise() -> dict[str, Any]:
     base = run_robustness(axes=("noise",), controllers=("approximate",), sigmas=(0.0, NOISE_SIGMA))
     return {"bandwidth": BANDWIDTH, "rows": res["noise"], "tradeoff": trade,
             "tradeoff_without": base["noise"]}  # fmt: skip
+
+
+def noise_without() -> dict[str, Any]:
+    """The noise rows without the observer (the baseline of ``noise``)."""
+    return {"rows": run_robustness(axes=("noise",))["noise"]}
 
 
 def cutoff() -> dict[str, Any]:
@@ -174,14 +184,23 @@ def figure(data: dict[str, Any]) -> None:
 
 
 SECTIONS = {"table": table, "sweep": sweep, "start": start, "mismatch": mismatch,
-            "mismatch_without": mismatch_without, "noise": noise, "cutoff": cutoff}  # fmt: skip
+            "mismatch_without": mismatch_without, "noise": noise,
+            "noise_without": noise_without, "cutoff": cutoff}  # fmt: skip
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--only", nargs="+", choices=list(SECTIONS), default=list(SECTIONS))
     ap.add_argument("--figure", action="store_true", help="only redraw the figure")
+    ap.add_argument("--quick", action="store_true", help="the table at N = 2 for 0.5 s; no files")
     args = ap.parse_args()
+    if args.quick:
+        FIELDS.update(vehicles=2, duration=0.5)
+        rows = table()
+        print("== table (quick: N = 2, 0.5 s)")
+        for r in rows:
+            print(f"{r['controller']:12s} {r['measurement']:7s} {r['without']:.3e} {r['with']:.3e}")
+        return
     data: dict[str, Any] = json.loads(OUT.read_text()) if OUT.exists() else {}
     if not args.figure:
         for name in args.only:
