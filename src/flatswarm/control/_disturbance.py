@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -227,8 +227,3 @@ class DisturbanceObserver:
     def agent_predict(self, xf: Array, v: Array, gains: DisturbanceGains) -> Array:
         """Next tick's predicted ξ from the filtered one and the applied v (m,)."""
         return gains.Phi @ xf + gains.Gamma[:, None] * v[None, :]
-
-    def describe(self) -> dict[str, Any]:
-        """The observer's settings, for results and logs."""
-        return {"bandwidth": self.bandwidth, "order": self.order, "measured": self.measured,
-                "start": self.start, "warmup": self.warmup}  # fmt: skip
