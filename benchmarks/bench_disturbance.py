@@ -12,6 +12,7 @@ Sections (``--only`` picks some; each is merged into the JSON as it finishes):
 * ``noise``: the robustness study's noise rows with the observer, and the bandwidth trade-off
   at one σ (Approximate);
 * ``noise_without``: the noise rows without the observer;
+* ``loss``: the message-loss rows with the observer;
 * ``cutoff``: the cut-off sweep at N = 10 with and without the observer: e_pos and the mean
   communication set against δ̄.
 
@@ -118,6 +119,12 @@ def noise_without() -> dict[str, Any]:
     return {"rows": run_robustness(axes=("noise",))["noise"]}
 
 
+def loss() -> dict[str, Any]:
+    """The robustness study's message-loss rows with the observer (model measurement)."""
+    res = run_robustness(Scenario(disturbance_observer=BANDWIDTH), axes=("loss",))
+    return {"bandwidth": BANDWIDTH, "rows": res["loss"]}
+
+
 def cutoff() -> dict[str, Any]:
     rows = []
     for bw in (None, BANDWIDTH):
@@ -185,7 +192,7 @@ def figure(data: dict[str, Any]) -> None:
 
 SECTIONS = {"table": table, "sweep": sweep, "start": start, "mismatch": mismatch,
             "mismatch_without": mismatch_without, "noise": noise,
-            "noise_without": noise_without, "cutoff": cutoff}  # fmt: skip
+            "noise_without": noise_without, "loss": loss, "cutoff": cutoff}  # fmt: skip
 
 
 def main() -> None:
