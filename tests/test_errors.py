@@ -140,7 +140,7 @@ def test_bad_construction() -> None:
         )
     with pytest.raises(fs.StructureError, match=r"structure must be one of"):
         fs.Coupling(lambda X, P: X, structure="upper")  # type: ignore[arg-type]
-    with pytest.raises(fs.ShapeError, match=r"delta\(X\) must return shape"):
+    with pytest.raises(fs.ShapeError, match=r"delta\(X, P\) must return shape"):
         fs.Network(integrator_chain(2), n=2, coupling=fs.Coupling(lambda X, P: X[:, :1]))
     with pytest.raises(fs.FlatswarmError, match=r"parameter mass must be positive"):
         load_quadrotor_params(mass=-1.0)

@@ -1,14 +1,10 @@
 """Controllers and measurements: Algorithm 1 and the ways a controller obtains its flat state."""
 
-from ._controller import (
-    AbstractController,
-    AgentView,
-    ControllerState,
-    FlatnessController,
-    ReferenceValue,
-)
+from ._controller import FlatnessController
+from ._disturbance import DisturbanceGains, DisturbanceObserver, DisturbanceState
 from ._faults import LOSSY_MAX_AGENTS, LossyLinks, LossyState, NoisySensor, NoisyState
 from ._gain import LQRWeights, as_gain, brunovsky, flat_lqr_gain
+from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
 from ._measurement import (
     AbstractMeasurement,
     AccelerometerObserver,
@@ -24,6 +20,9 @@ __all__ = [
     "AccelerometerObserver",
     "AgentView",
     "ControllerState",
+    "DisturbanceGains",
+    "DisturbanceObserver",
+    "DisturbanceState",
     "FlatnessController",
     "LQRWeights",
     "LossyLinks",

@@ -20,13 +20,8 @@ from .._errors import FlatswarmError, ShapeError
 from .._neighbours import CellList, NeighbourCache
 from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
-from ._controller import (
-    AbstractController,
-    AgentView,
-    ControllerState,
-    FlatnessController,
-    ReferenceValue,
-)
+from ._controller import FlatnessController
+from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
 from ._measurement import AbstractMeasurement, FlatMapOfModel, ModelBased, Observation
 
 #: Most agents :class:`LossyLinks` holds buffers for: each keeps every sender's last (z, v), an
@@ -293,5 +288,7 @@ class LossyLinks(AbstractController):
         meas = c.meas.update(inner.measurement, obs, V, inner.dt)
         lost = jnp.sum(mask & ~got[rows, ids]).astype(jnp.int32)
         info = {"Z": Z, "V": V, **c.comm_info(obs.X, nb), "lost": lost}
-        new = LossyState(ControllerState(meas, inner.dt, cache), held_z, held_v, state.step + 1)
+        dist = c.next_disturbance(inner, Z, reference)
+        new = LossyState(ControllerState(meas, inner.dt, cache, dist), held_z, held_v,
+                         state.step + 1)  # fmt: skip
         return U, new, info
