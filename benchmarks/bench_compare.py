@@ -3,11 +3,13 @@
 For each N, one ``compare`` run in this process: flatness Nominal/Approximate/Exact and NMPC
 with the exact and the nominal model, on the same plant, e_pos computed identically. Prints the
 table, the speed ratio of exact-model NMPC over flatness Exact (ms per step in the compiled loop,
-and per call from Python) and the per-vehicle figures, then the acceptance bounds at N = 4:
-NMPC exact e_pos ≤ 1e-4, flatness Exact ≥ 1000× faster per step at an e_pos within 10× NMPC's.
+and per call from Python) and the per-vehicle figures, then the acceptance bounds: NMPC exact
+e_pos ≤ 2e-5 with no failed solve, flatness Exact's e_pos within 10× NMPC's (issue 19). The NMPC
+is the default baseline, ``sqp-rti-hpipm-gn`` (``--solver`` picks another).
 
-Run: ``.venv/bin/python benchmarks/bench_compare.py [--quick] [--vehicles 4 10]``. Writes
-``benchmarks/results/compare.json`` (not with --quick).
+Run: ``.venv/bin/python benchmarks/bench_compare.py [--quick] [--vehicles 4 10]``. Writes the
+``runs`` of ``benchmarks/results/compare.json`` (its ``cost_vs_n``, from ``bench_compare_n.py``,
+is kept), not with --quick.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import json
 import time
 from pathlib import Path
 
-from flatswarm.baselines.nmpc import SOLVERS
+from flatswarm.baselines.nmpc import DEFAULT_SOLVER, SOLVERS
 from flatswarm.experiments._compare import CompareSettings, compare, format_compare
 
 
@@ -25,7 +27,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="N = 2, H = 5, 0.2 s: a smoke test")
     ap.add_argument("--vehicles", type=int, nargs="+", default=[4, 10])
-    ap.add_argument("--solver", default="ipopt", choices=SOLVERS)
+    ap.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVERS)
     args = ap.parse_args()
     if args.quick:
         runs = [CompareSettings(vehicles=2, horizon=5, duration=0.2, repeats=3)]
@@ -56,7 +58,9 @@ def main() -> None:
     if not args.quick:
         path = Path(__file__).parent / "results" / "compare.json"
         path.parent.mkdir(exist_ok=True)
-        path.write_text(json.dumps(out, indent=1))
+        old = json.loads(path.read_text()) if path.exists() else {}
+        cost = old.get("cost_vs_n") if isinstance(old, dict) else None
+        path.write_text(json.dumps({"runs": out, "cost_vs_n": cost}, indent=1) + "\n")
         print(f"wrote {path}")
 
 

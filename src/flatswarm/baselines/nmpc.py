@@ -49,6 +49,11 @@ SOLVERS: tuple[str, ...] = (
     "ipopt", "ipopt-tuned", "fatrop", "sqp-rti", "sqp-rti-hpipm", "sqp-rti-qpoases",
     "sqp-rti-osqp", "sqp-rti-hpipm-gn",
 )  # fmt: skip
+#: The default baseline of ``flatswarm compare``: the fastest configuration of
+#: ``benchmarks/bench_nmpc.py`` whose e_pos stays within 2× of converged IPOPT and that fails no
+#: solve (benchmarks/results/nmpc.json: 6.4 ms per step at N = 4, e_pos 9.03e-6 against the
+#: converged 9.03e-6; "ipopt" 67 ms).
+DEFAULT_SOLVER = "sqp-rti-hpipm-gn"
 #: The QP solver of each SQP-RTI variant.
 _RTI_QP = {"sqp-rti": "qrqp", "sqp-rti-hpipm": "hpipm", "sqp-rti-qpoases": "qpoases",
            "sqp-rti-osqp": "osqp"}  # fmt: skip

@@ -89,10 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--vehicles", type=int, help="number of vehicles N (default 4)")
     cmp.add_argument("--columns", type=int, help="columns C (default 1)")
     cmp.add_argument("--horizon", type=int, default=30, help="NMPC horizon H [steps] (default 30)")
-    from ..baselines.nmpc import SOLVERS
+    from ..baselines.nmpc import DEFAULT_SOLVER, SOLVERS
 
-    cmp.add_argument("--solver", choices=SOLVERS, default="ipopt",
-                     help="NMPC solver (default ipopt; see docs/comparisons.md)")  # fmt: skip
+    cmp.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
+                     help=f"NMPC solver (default {DEFAULT_SOLVER}, the fastest within 2x of "
+                     "converged IPOPT; see docs/comparisons.md)")  # fmt: skip
     cmp.add_argument("--duration", type=_finite, help="duration T [s] (default 5)")
     add_setup_options(cmp)
     cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")

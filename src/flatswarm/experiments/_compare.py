@@ -29,6 +29,7 @@ import numpy as np
 from .._errors import FlatswarmError
 from .._setup import Setup
 from .._simulator import simulate as run_simulation
+from ..baselines.nmpc import DEFAULT_SOLVER
 from ..control import AgentView, FlatnessController, Observation
 from . import _simulation as crossing
 from ._scenario import Scenario
@@ -38,9 +39,9 @@ from ._setups import FACTORY, scenario_of, scenario_setup
 REPEATS = 21
 #: Per-vehicle calls timed per vehicle for ``ms_per_call``.
 CALLS = 50
-#: The issue's acceptance bounds.
-NMPC_EXACT_MAX = 1e-4
-SPEEDUP_MIN = 1000.0
+#: The acceptance bounds (issue 19): the NMPC's e_pos and flatness Exact's within 10× of it. The
+#: speed ratio is quoted, not bounded: it is a measurement, and moves with the machine's load.
+NMPC_EXACT_MAX = 2e-5
 ERROR_RATIO_MAX = 10.0
 
 FLATNESS = ("nominal", "approximate", "exact")
@@ -54,7 +55,8 @@ class CompareSettings:
     Attributes:
         vehicles, columns: the crossing's N and C (``Scenario``).
         horizon: NMPC horizon H [steps] ≥ 1 (default 30: 0.3 s).
-        solver: NMPC solver, one of ``flatswarm.baselines.nmpc.SOLVERS`` (default "ipopt").
+        solver: NMPC solver, one of ``flatswarm.baselines.nmpc.SOLVERS`` (default
+            :data:`~flatswarm.baselines.nmpc.DEFAULT_SOLVER`, the Gauss–Newton RTI with HPIPM).
         duration: scenario duration [s] (default the paper's 5 s).
         repeats: timed scans per flatness controller.
     """
@@ -62,7 +64,7 @@ class CompareSettings:
     vehicles: int = 4
     columns: int = 1
     horizon: int = 30
-    solver: str = "ipopt"
+    solver: str = DEFAULT_SOLVER
     duration: float = 5.0
     repeats: int = REPEATS
 
@@ -144,8 +146,8 @@ def _row(controller: str, model: str, res: Any, per_step: np.ndarray, per_call: 
     }
 
 
-def _flatness(setup: Setup, label: str, repeats: int) -> tuple[dict[str, Any], float]:
-    """One flatness row of a Setup: its closed loop, ms per step and per call; and its e_pos."""
+def _flatness(setup: Setup, label: str, repeats: int) -> tuple[dict[str, Any], Any]:
+    """One flatness row of a Setup: its closed loop, ms per step and per call; and the run."""
     ctl = setup.controller
     if not isinstance(ctl, FlatnessController):
         raise FlatswarmError(
@@ -157,7 +159,7 @@ def _flatness(setup: Setup, label: str, repeats: int) -> tuple[dict[str, Any], f
     per_step = _step_cost(ctl, setup.reference, setup.dt, states, repeats)
     mid = len(states) // 2
     per_call = _call_cost(ctl, setup.reference, states[mid], mid * setup.dt, CALLS)
-    return _row("flatness", label, res, per_step, per_call, 0, {}), res.e_pos
+    return _row("flatness", label, res, per_step, per_call, 0, {}), res
 
 
 def _crossing_of(setup: Setup) -> Scenario | None:
@@ -180,14 +182,16 @@ def compare(
     Each row: controller ("flatness" | "nmpc"), model ("exact" | "approximate" | "nominal"),
     e_pos and e_max [m], ms_per_step_median / _p95, ms_per_call_median, solver_failures, the
     speed ratio against flatness Exact (``speed_ratio``: this row's ms per step over Exact's),
-    and for NMPC the solve-time maximum and iteration counts.
+    and for NMPC the solver, horizon, steps, build time, solve-time maximum and iteration counts.
+    ``nmpc_exact_over_flatness_exact``: the exact-model NMPC's ms per step over flatness Exact's
+    per step and per call (None without NMPC rows).
 
     ``setup``: a Setup (e.g. a user's factory) whose FlatnessController is timed in place of
     the three crossing ones (its row's model is the Setup's name); the NMPC rows run too when
     the Setup is a planar crossing (the baseline models planar quadrotors only), else they are
     left out and ``settings["nmpc"]`` says why.
     """
-    from ..baselines import NMPC, NMPCOptions
+    from ..baselines import NMPCOptions
 
     st = settings or CompareSettings()
     say = log or (lambda s: None)
@@ -202,37 +206,14 @@ def compare(
     crossing_sc = st.scenario("exact") if setup is None else _crossing_of(setup)
     for name, stp in setups.items():
         t0 = time.perf_counter()
-        row, e_pos = _flatness(stp, name, st.repeats)
+        row, res = _flatness(stp, name, st.repeats)
         rows.append(row)
         us = row["ms_per_step_median"] * 1e3
-        say(f"flatness {name:11s} e_pos {e_pos:.3g}, {us:.1f} µs/step, "
+        say(f"flatness {name:11s} e_pos {res.e_pos:.3g}, {us:.1f} µs/step, "
             f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
     for model in NMPC_MODELS if crossing_sc is not None else ():
         assert crossing_sc is not None
-        sc = crossing_sc.with_(controller="exact")
-        plant = crossing.plant_network(sc)
-        ref = crossing.reference(sc)
-        t0 = time.perf_counter()
-        nmpc = NMPC(sc.vehicles, ref, sc.dt, model=model, options=options)  # type: ignore[arg-type]
-        build_s = time.perf_counter() - t0
-        res = run_simulation(
-            plant, nmpc, crossing.initial_state(sc, plant), ref, t1=sc.steps * sc.dt, dt=sc.dt,
-            progress=None if log is None else _progress(say, f"nmpc {model}"),
-        )  # fmt: skip
-        d = res.diagnostics
-        ms = np.asarray(d["solve_ms"])
-        fails = int(np.sum(np.asarray(d["success"]) == 0))
-        extra = {
-            "ms_per_step_max": float(ms.max()),
-            "iterations_median": float(np.median(d["iterations"])),
-            "iterations_max": int(np.max(d["iterations"])),
-            "build_s": build_s,
-            "solver": st.solver,
-            "horizon": st.horizon,
-        }
-        rows.append(_row("nmpc", model, res, ms, ms, fails, extra))
-        say(f"nmpc {model:7s} e_pos {res.e_pos:.3g} m, {np.median(ms):.1f} ms/step, "
-            f"{fails} failed solves, {time.perf_counter() - t0:.1f} s")  # fmt: skip
+        rows.append(nmpc_row(crossing_sc, model, options, log=log))
     flat = [r for r in rows if r["controller"] == "flatness"]
     exact = next((r for r in flat if r["model"] == "exact"), flat[0])
     for r in rows:
@@ -241,9 +222,8 @@ def compare(
     checks = {}
     if nm is not None and setup is None:
         checks = {
-            "nmpc_exact_e_pos_below_1e-4": nm["e_pos"] <= NMPC_EXACT_MAX,
-            "flatness_exact_1000x_faster": nm["ms_per_step_median"]
-            >= SPEEDUP_MIN * exact["ms_per_step_median"],
+            "nmpc_exact_e_pos_below_2e-5": nm["e_pos"] <= NMPC_EXACT_MAX,
+            "nmpc_exact_no_failed_solve": nm["solver_failures"] == 0,
             "flatness_exact_error_within_10x": exact["e_pos"] <= ERROR_RATIO_MAX * nm["e_pos"],
         }
     first = next(iter(setups.values()))
@@ -258,7 +238,46 @@ def compare(
         "left out: the NMPC baseline models planar quadrotors only",
         "setup": None if setup is None else setup.describe(),
     }  # fmt: skip
-    return {"rows": rows, "settings": settings_out, "acceptance": checks}
+    ratio = None if nm is None else {
+        "per_step": nm["ms_per_step_median"] / exact["ms_per_step_median"],
+        "per_call": nm["ms_per_step_median"] / exact["ms_per_call_median"],
+    }  # fmt: skip
+    return {"rows": rows, "settings": settings_out, "acceptance": checks,
+            "nmpc_exact_over_flatness_exact": ratio}  # fmt: skip
+
+
+def nmpc_row(sc: Scenario, model: str, options: Any, *, steps: int | None = None,
+             log: Callable[[str], None] | None = None) -> dict[str, Any]:  # fmt: skip
+    """One NMPC row: the crossing ``sc`` closed loop under the NMPC with ``model``'s downwash,
+    over its first ``steps`` steps (default all), each step's solve timed."""
+    from ..baselines import NMPC
+
+    say = log or (lambda s: None)
+    sc = sc.with_(controller="exact")
+    plant, ref = crossing.plant_network(sc), crossing.reference(sc)
+    k = sc.steps if steps is None else min(steps, sc.steps)
+    t0 = time.perf_counter()
+    nmpc = NMPC(sc.vehicles, ref, sc.dt, model=model, options=options)  # type: ignore[arg-type]
+    build_s = time.perf_counter() - t0
+    res = run_simulation(
+        plant, nmpc, crossing.initial_state(sc, plant), ref, t1=k * sc.dt, dt=sc.dt,
+        progress=None if log is None else _progress(say, f"nmpc {model}"),
+    )  # fmt: skip
+    d = res.diagnostics
+    ms = np.asarray(d["solve_ms"])
+    fails = int(np.sum(np.asarray(d["success"]) == 0))
+    extra = {
+        "ms_per_step_max": float(ms.max()),
+        "iterations_median": float(np.median(d["iterations"])),
+        "iterations_max": int(np.max(d["iterations"])),
+        "build_s": build_s,
+        "solver": options.solver,
+        "horizon": options.horizon,
+        "steps": int(ms.size),
+    }
+    say(f"nmpc {model:7s} e_pos {res.e_pos:.3g} m, {np.median(ms):.1f} ms/step, "
+        f"{fails} failed solves, {time.perf_counter() - t0:.1f} s")  # fmt: skip
+    return _row("nmpc", model, res, ms, ms, fails, extra)
 
 
 def _progress(say: Callable[[str], None], what: str) -> Callable[[int, int], None]:
@@ -287,6 +306,12 @@ def format_compare(result: dict[str, Any]) -> str:
             f"{r['controller']:10s} {r['model']:12s} {r['e_pos']:11.3e} {r['e_max']:11.3e} "
             f"{r['ms_per_step_median']:12.4g} {r['ms_per_step_p95']:10.4g} "
             f"{r['ms_per_call_median']:12.4g} {r['speed_ratio']:9.3g} {r['solver_failures']:6d}"
+        )
+    ratio = result.get("nmpc_exact_over_flatness_exact")
+    if ratio:
+        lines.append(
+            f"NMPC exact ({s['solver']}) / flatness Exact: {ratio['per_step']:.0f}× per step in "
+            f"the loop, {ratio['per_call']:.0f}× per call from Python"
         )
     acc = result.get("acceptance", {})
     if acc:
