@@ -19,6 +19,7 @@ CASES = {
     "bench_neighbours.py": ["--quick"],
     "bench_runtime.py": ["--quick"],
     "bench_compare.py": ["--quick"],
+    "bench_compare_n.py": ["--quick"],
     "bench_interop.py": ["--quick"],
     "bench_nmpc.py": ["--quick"],
 }
@@ -26,7 +27,7 @@ CASES = {
 #: ``make test-all`` only
 #: (their libraries are tested directly in make test; keeps make test within its budget).
 SLOW = {"bench_scale.py", "bench_scale3d.py", "bench_runtime.py", "bench_compare.py",
-        "bench_network.py", "bench_flatmap.py", "bench_nmpc.py"}  # fmt: skip
+        "bench_network.py", "bench_flatmap.py", "bench_nmpc.py", "bench_compare_n.py"}  # fmt: skip
 
 
 def test_every_benchmark_has_a_case() -> None:

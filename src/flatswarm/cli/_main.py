@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     rep.add_argument(
         "--all", action="store_true",
-        help="also the NMPC comparison and the gains and robustness studies (minutes)",
+        help="also the NMPC comparison (with its cost against N, quick form) and the gains and "
+        "robustness studies (minutes)",
     )  # fmt: skip
     rep.set_defaults(run=_cmd_reproduce)
 

@@ -29,17 +29,22 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _studies(out: Path, *, quick: bool, log: Any) -> bool:
-    """``reproduce --all``: the NMPC comparison and both studies, each in its own folder.
-    True if the comparison met its acceptance bounds."""
+    """``reproduce --all``: the NMPC comparison (and its cost against N, in the quick form) and
+    both studies, each in its own folder. True if the comparison met its acceptance bounds."""
     from ..experiments._compare import compare, format_compare, plot_compare
+    from ..experiments._compare_n import QUICK, compare_n, format_compare_n, plot_compare_n
     from ..experiments._gains import format_gains, plot_gains, run_gains
     from ..experiments._robustness import format_robustness, plot_robustness, run_robustness
 
-    wanted = (("compare", COMPARE_OUTPUTS), *STUDY_OUTPUTS.items())
+    wanted = (("compare", COMPARE_OUTPUTS + COST_VS_N_OUTPUTS), *STUDY_OUTPUTS.items())
     folders = {name: _output_folder(str(out / name), names) for name, names in wanted}
     cmp = compare(log=log)
     (folders["compare"] / "compare.json").write_text(json.dumps(cmp, indent=1))
     plot_compare(cmp, folders["compare"] / "compare.png")
+    # The full sweep to N = 32 takes most of an hour (benchmarks/bench_compare_n.py).
+    cost = compare_n(**QUICK, log=log)  # type: ignore[arg-type]
+    (folders["compare"] / "cost_vs_n.json").write_text(json.dumps(cost, indent=1))
+    plot_compare_n(cost, folders["compare"] / "cost_vs_n.png")
     gains = run_gains(quick=quick, progress=log)
     (folders["gains"] / "results.json").write_text(json.dumps(gains, indent=1))
     plot_gains(gains, folders["gains"] / "gains.png")
@@ -52,8 +57,8 @@ def _studies(out: Path, *, quick: bool, log: Any) -> bool:
     folder = _output_folder(str(out / "overtake"), OVERTAKE_OUTPUTS)
     (folder / "results.json").write_text(json.dumps(over, indent=1))
     overtake_figures(folder, runs)
-    texts = (format_compare(cmp), format_gains(gains), format_robustness(rob),
-             format_overtake(over))  # fmt: skip
+    texts = (format_compare(cmp), format_compare_n(cost), format_gains(gains),
+             format_robustness(rob), format_overtake(over))  # fmt: skip
     for text in texts:
         for line in text.splitlines():
             _out(line)
@@ -62,6 +67,8 @@ def _studies(out: Path, *, quick: bool, log: Any) -> bool:
 
 #: The files ``compare --out`` writes.
 COMPARE_OUTPUTS = ("compare.json", "compare.png")
+#: The files of the cost against N that ``reproduce --all`` adds to ``compare/``.
+COST_VS_N_OUTPUTS = ("cost_vs_n.json", "cost_vs_n.png")
 
 
 #: The files ``study NAME --out`` writes, by study.

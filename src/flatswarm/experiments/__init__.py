@@ -24,6 +24,7 @@ from ._vehicles import PLANAR, QUADROTOR3D, VEHICLES, CrossingVehicle
 # whose factory is a scenario (``crossing_setup``) imports neither.
 _LAZY = {
     "_compare": ("CompareSettings", "compare", "format_compare", "plot_compare"),
+    "_compare_n": ("compare_n", "format_compare_n", "plot_compare_n"),
     "_gains": ("format_gains", "plot_gains", "run_gains"),
     "_overtake": ("OVERTAKE", "format_overtake", "overtake_figures", "run_overtake"),
     "_reproduce": ("PAPER_TABLE", "acceptance", "reproduce"),
@@ -57,9 +58,11 @@ __all__ = [
     "animate3d",
     "channels",
     "compare",
+    "compare_n",
     "controller",
     "crossing_setup",
     "format_compare",
+    "format_compare_n",
     "format_gains",
     "format_overtake",
     "format_robustness",
@@ -69,6 +72,7 @@ __all__ = [
     "plant_network",
     "plot3d",
     "plot_compare",
+    "plot_compare_n",
     "plot_gains",
     "plot_robustness",
     "reference",
