@@ -1,6 +1,7 @@
 """MkDocs hook: the benchmark tables, rendered from ``benchmarks/results/*.json`` at build time.
 
-A page asks for a file with the marker ``<!-- results: NAME.json -->`` on a line of its own, and
+A page asks for a file with the marker ``<!-- results: NAME.json -->`` on a line of its own, for
+one part of it with ``<!-- results: NAME.json#KEY.KEY -->`` (dict keys, dot-separated), and
 for every file it has not named with ``<!-- results: * -->``. Each marker is replaced by the
 file's content as markdown tables, by one generic rule (no file is special-cased):
 
@@ -108,19 +109,26 @@ def render(value: Any, title: str, level: int) -> list[str]:
 
 
 def render_file(name: str, level: int = 3) -> str:
+    """The tables of ``NAME.json`` or of its part ``NAME.json#KEY.KEY``."""
+    name, _, part = name.partition("#")
     path = RESULTS / name
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:
         raise ResultsError(f"benchmarks/results/{name}: {err}") from err
-    lines = [f"{'#' * level} `benchmarks/results/{name}`", ""]
+    for key in part.split(".") if part else ():
+        if not isinstance(data, dict) or key not in data:
+            raise ResultsError(f"benchmarks/results/{name}: no part {part!r}")
+        data = data[key]
+    title = f"`benchmarks/results/{name}`" + (f", `{part}`" if part else "")
+    lines = [f"{'#' * level} {title}", ""]
     lines += render(data, "", level)
     return "\n".join(lines)
 
 
 def expand(markdown: str) -> str:
     """Replace every results marker in ``markdown`` by its tables."""
-    named = {m.group(1) for m in MARKER.finditer(markdown)} - {"*"}
+    named = {m.group(1).partition("#")[0] for m in MARKER.finditer(markdown)} - {"*"}
 
     def one(match: re.Match[str]) -> str:
         name = match.group(1)

@@ -255,6 +255,12 @@ def test_benchmark_tables_are_generated() -> None:
     assert rendered.count("| --- |") >= len(results)
     with pytest.raises(hooks.ResultsError):
         hooks.expand("<!-- results: no_such_file.json -->")
+    # One part of a file: its own heading and table; a missing part is an error too.
+    part = hooks.expand("<!-- results: nmpc.json#machine -->")
+    assert part.startswith("### `benchmarks/results/nmpc.json`, `machine`")
+    assert "`cpu_count`" in part and "`rows`" not in part
+    with pytest.raises(hooks.ResultsError, match=r"no part 'machine\.nope'"):
+        hooks.expand("<!-- results: nmpc.json#machine.nope -->")
 
 
 def test_result_cells() -> None:
