@@ -147,37 +147,44 @@ def format_compare_n(result: dict[str, Any]) -> str:
 
 
 def plot_compare_n(result: dict[str, Any], path: str | Path) -> Path:
-    """ms per step against N (log-log, with each fitted exponent) and e_pos against N; an NMPC
-    point that ran fewer steps is hollow."""
+    """ms per step against N (log-log, with each fitted exponent) and e_pos against N. Where the
+    NMPC ran fewer steps, its point is hollow, and so are every controller's e_pos over those
+    steps (the full runs' e_pos stay filled)."""
     from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     fig = Figure(figsize=(10.0, 4.2))
     ax, ax2 = fig.subplots(1, 2)
     colours = {"flatness exact": "tab:green", "flatness approximate": "tab:orange",
                "nmpc exact": "tab:blue"}  # fmt: skip
-    full = {r["vehicles"]: r["steps"] for r in result["rows"] if r["controller"] != "nmpc exact"}
+    most = {}  # the most steps run at each N: the crossing's
+    for r in result["rows"]:
+        most[r["vehicles"]] = max(most.get(r["vehicles"], 0), r["steps"])
+    short = {r["vehicles"] for r in result["rows"] if r["steps"] < most[r["vehicles"]]}
     for c, slope in result["exponents"].items():
         rs = [r for r in result["rows"] if r["controller"] == c]
         n = np.asarray([r["vehicles"] for r in rs], dtype=np.float64)
         ms = np.asarray([r["ms_per_step_median"] for r in rs])
-        e = np.asarray([r["e_pos"] for r in rs])
-        short = np.asarray([r["steps"] < full[r["vehicles"]] for r in rs])
+        e, ew = (np.asarray([r[k] for r in rs]) for k in ("e_pos", "e_pos_nmpc_steps"))
+        ran_all = np.asarray([r["steps"] == most[r["vehicles"]] for r in rs])
+        at_short = np.asarray([r["vehicles"] in short for r in rs])
         col, mark = colours.get(c, "tab:gray"), "s" if c.startswith("nmpc") else "o"
         fit = np.exp(np.polyval(np.polyfit(np.log(n), np.log(ms), 1), np.log(n)))
         ax.loglog(n, fit, "-", color=col, lw=1, label=f"{c}: slope {slope:.2f}")
-        for a, y in ((ax, ms), (ax2, e)):
-            a.loglog(n[~short], y[~short], mark, color=col, ms=7)
-            a.loglog(n[short], y[short], mark, mfc="none", color=col, ms=7)
-        ax2.loglog(n, e, ":", color=col, lw=0.8, label=c)
-    ax.set_xlabel("vehicles N")
-    ax.set_ylabel("ms per step (median)")
-    ax.set_title("compute per control step (hollow: NMPC over fewer steps)")
-    ax2.set_xlabel("vehicles N")
-    ax2.set_ylabel("e_pos [m]")
-    ax2.set_title("mean position error")
+        ax.loglog(n[ran_all], ms[ran_all], mark, color=col, ms=7)
+        ax.loglog(n[~ran_all], ms[~ran_all], mark, mfc="none", color=col, ms=7)
+        ax2.loglog(n[ran_all], e[ran_all], mark + ":", color=col, ms=7, lw=0.8, label=c)
+        ax2.loglog(n[at_short], ew[at_short], mark, mfc="none", color=col, ms=7)
     for a in (ax, ax2):
-        a.grid(True, which="both", alpha=0.3)
+        ns = sorted({r["vehicles"] for r in result["rows"]})
+        a.set_xticks(ns, [str(v) for v in ns])
+        a.minorticks_off()
+        a.set_xlabel("vehicles N")
+        a.grid(True, which="major", alpha=0.3)
         a.legend(fontsize=8)
+    ax.set_ylabel("ms per step (median)")
+    ax.set_title("compute per control step (hollow: NMPC over fewer steps)", fontsize=10)
+    ax2.set_ylabel("e_pos [m]")
+    ax2.set_title("mean position error (hollow: over the NMPC's steps only)", fontsize=10)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=110)
