@@ -156,7 +156,7 @@ def plot_compare_n(result: dict[str, Any], path: str | Path) -> Path:
     ax, ax2 = fig.subplots(1, 2)
     colours = {"flatness exact": "tab:green", "flatness approximate": "tab:orange",
                "nmpc exact": "tab:blue"}  # fmt: skip
-    most = {}  # the most steps run at each N: the crossing's
+    most: dict[int, int] = {}  # the most steps run at each N: the crossing's
     for r in result["rows"]:
         most[r["vehicles"]] = max(most.get(r["vehicles"], 0), r["steps"])
     short = {r["vehicles"] for r in result["rows"] if r["steps"] < most[r["vehicles"]]}
