@@ -19,7 +19,7 @@ from flatswarm.systems import downwash_coupling, planar_quadrotor, random_coupli
 
 
 def _inputs(n: int) -> tuple[jax.Array, jax.Array]:
-    X = downwash_coupling().sampler(jax.random.PRNGKey(0), n)  # type: ignore[misc]
+    X = downwash_coupling().sampler(jax.random.PRNGKey(0), n, {})  # type: ignore[misc]
     return X, 0.1 * jnp.ones((n, 2))
 
 

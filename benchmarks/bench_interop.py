@@ -34,7 +34,7 @@ def main() -> None:
     fc = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(fc)
     net = fc.network()
-    x0 = downwash_coupling().sampler(jax.random.PRNGKey(0), net.n)
+    x0 = downwash_coupling().sampler(jax.random.PRNGKey(0), net.n, {})  # type: ignore[misc]
     sys_ = interop.to_flatsys(net, x0)
     rng = np.random.default_rng(6)
     X = np.asarray(x0) + 0.05 * rng.standard_normal(net.state_shape)

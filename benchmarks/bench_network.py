@@ -62,7 +62,7 @@ def guard_cost(n: int, repeat: int, number: int = 20) -> None:
     cpl = downwash_coupling(torque=True)
     guarded = fs.Network(planar_quadrotor(), n=n, coupling=cpl)
     bare = fs.Network(planar_quadrotor(), n=n, coupling=cpl, validate=False, guard=False)
-    X = cpl.sampler(jax.random.PRNGKey(0), n)  # type: ignore[misc]
+    X = cpl.sampler(jax.random.PRNGKey(0), n, {})  # type: ignore[misc]
     Z = guarded.state_to_flat(X)
     V = 0.1 * jnp.ones((n, 2))
     for net in (guarded, bare):  # compile outside the timing

@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-progress", action="store_true", help="no progress bar")
     rep.add_argument(
         "--all", action="store_true",
-        help="also the NMPC comparison and the gains and robustness studies (minutes)",
+        help="also the NMPC comparison (with its cost against N, quick form) and the gains and "
+        "robustness studies (minutes)",
     )  # fmt: skip
     rep.set_defaults(run=_cmd_reproduce)
 
@@ -90,10 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--vehicles", type=int, help="number of vehicles N (default 4)")
     cmp.add_argument("--columns", type=int, help="columns C (default 1)")
     cmp.add_argument("--horizon", type=int, default=30, help="NMPC horizon H [steps] (default 30)")
-    from ..baselines.nmpc import SOLVERS
+    from ..baselines.nmpc import DEFAULT_SOLVER, SOLVERS
 
-    cmp.add_argument("--solver", choices=SOLVERS, default="ipopt",
-                     help="NMPC solver (default ipopt; see docs/comparisons.md)")  # fmt: skip
+    cmp.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
+                     help=f"NMPC solver (default {DEFAULT_SOLVER}, the fastest within 2x of "
+                     "converged IPOPT; see docs/comparisons.md)")  # fmt: skip
     cmp.add_argument("--duration", type=_finite, help="duration T [s] (default 5)")
     add_setup_options(cmp)
     cmp.add_argument("--quiet", action="store_true", help="no progress on stderr")
