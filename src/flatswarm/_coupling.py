@@ -224,6 +224,10 @@ class Coupling:
         """Δ^i(X, P), shape (r, m); see :func:`flatswarm._sums.evaluate_row`."""
         return _sums.evaluate_row(self, X, i, P, nb)
 
+    def in_domain(self, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
+        """(N,) bool: ``domain`` and ``pair_domain`` hold; see :func:`flatswarm._sums.in_domain`."""
+        return _sums.in_domain(self, X, P, nb)
+
     def adjacency(self, X: JointState, P: Any = None) -> np.ndarray:
         """The coupling graph G(X) as a boolean numpy (N, N) matrix, ``A[j, i]`` = edge (j, i)."""
         return _structure.adjacency(self, X, P)
