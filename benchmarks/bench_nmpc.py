@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from flatswarm._simulator import simulate
 from flatswarm.baselines import NMPC, NMPCOptions
 from flatswarm.experiments import _simulation as crossing
 from flatswarm.experiments._scenario import Scenario
+from flatswarm.simulation._simulator import simulate
 
 #: (label, NMPCOptions keywords); the first ipopt-tuned at tol 1e-10 is the converged one.
 CONFIGS: list[tuple[str, dict[str, Any]]] = [

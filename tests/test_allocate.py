@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import flatswarm as fs
-from flatswarm import _allocate
-from flatswarm._neighbours import NeighbourCache, cache_init, cache_update
 from flatswarm.control import AbstractController, Observation
+from flatswarm.neighbours import _allocate
+from flatswarm.neighbours._cells import NeighbourCache, cache_init, cache_update
 from flatswarm.systems import (
     downwash_coupling,
     integrator_chain,

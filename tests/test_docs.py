@@ -33,7 +33,7 @@ from types import ModuleType
 
 import pytest
 
-from flatswarm._jetcompat import KNOWN_PRIMITIVES, WORKS
+from flatswarm.model._jetcompat import KNOWN_PRIMITIVES, WORKS
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "your_own_system.md"

@@ -143,7 +143,7 @@ def test_result_saves_and_plots(tmp_path) -> None:
 
 def test_singular_runs_are_flagged() -> None:
     """The loop's first failures (step, agent) per check are named, earliest first."""
-    from flatswarm._finish import _NEVER, CHECKS, _check_run
+    from flatswarm.simulation._finish import _NEVER, CHECKS, _check_run
 
     plant = fs.Network(planar_quadrotor(), n=2, coupling=downwash_coupling(), validate=False)
     ctrl = fs.FlatnessController(plant)

@@ -1,9 +1,10 @@
 """The import graph, read from the source (function-level imports included): layers import
 downward only, and ``runtime`` depends on the core alone.
 
-Layers, bottom to top: the core (the model: flatswarm/_*.py), ``control``, the simulation (the
-simulator and the Setup), ``systems``, then ``experiments`` and ``baselines``, ``interop``,
-``runtime``, and the CLI. ``flatswarm/__init__.py`` is the public namespace and may name any layer.
+Layers, bottom to top, one folder each: the base (``flatswarm/_*.py``: errors, types, extras),
+``neighbours``, ``model``, ``control``, ``simulation``, ``systems``, then ``experiments`` and
+``baselines``, ``interop``, ``runtime``, and the CLI. ``flatswarm/__init__.py`` is the public
+namespace and may name any layer.
 """
 
 from __future__ import annotations
@@ -52,20 +53,18 @@ def _layer(mod: str) -> str:
     head = parts[1]
     if head in ("cli", "__main__"):
         return "cli"
-    if head in SIMULATION:
-        return "simulation"
     if head.startswith("_"):
-        return "core"
+        return "base"
     return head
 
 
-#: The core modules above ``control``: they run controllers.
-SIMULATION = ("_simulator", "_setup", "_finish", "_factory")
 GRAPH = {_module(p): _imports(p) for p in SRC.rglob("*.py")}
 #: What each layer must never import.
 UP = {"systems", "experiments", "baselines", "interop", "runtime", "cli"}
 FORBIDDEN = {
-    "core": {"control", "simulation", *UP},
+    "base": {"neighbours", "model", "control", "simulation", *UP},
+    "neighbours": {"model", "control", "simulation", *UP},
+    "model": {"control", "simulation", *UP},
     "control": {"simulation", *UP},
     "simulation": UP,
     "systems": {"experiments", "baselines", "interop", "runtime", "cli"},
@@ -97,7 +96,8 @@ def test_no_upward_import(layer: str) -> None:
 
 def test_runtime_depends_on_the_core_only() -> None:
     deps = {_layer(_real(d)) for m, ds in GRAPH.items() if _layer(m) == "runtime" for d in ds}
-    assert deps <= {"core", "control", "simulation", "runtime", "namespace"}, deps
+    core = {"base", "neighbours", "model", "control", "simulation"}
+    assert deps <= core | {"runtime", "namespace"}, deps
 
 
 def test_no_cycle_between_layers() -> None:
@@ -114,10 +114,25 @@ def test_no_cycle_between_layers() -> None:
 def test_the_graph_is_read() -> None:
     """The reader sees relative, absolute and function-level imports (else the tests above
     could not fail)."""
-    assert "flatswarm._setup" in GRAPH["flatswarm._simulator"]
+    assert "flatswarm.simulation._setup" in GRAPH["flatswarm.simulation._simulator"]
     assert "flatswarm.runtime._program" in GRAPH["flatswarm.runtime._world"]
     assert any(d.startswith("flatswarm.runtime") for d in GRAPH["flatswarm"])  # lazy fly
     assert _layer("flatswarm.experiments._setups") == "experiments"
+    assert _layer("flatswarm.model._network") == "model"
+    assert _layer("flatswarm._errors") == "base"
+
+
+def test_the_folders_are_the_layers() -> None:
+    """No concept module left loose at the top: only the base, the namespace and interop."""
+    loose = sorted(p.name for p in SRC.glob("*.py"))
+    assert loose == [
+        "__init__.py",
+        "__main__.py",
+        "_errors.py",
+        "_extras.py",
+        "_types.py",
+        "interop.py",
+    ]
 
 
 def test_a_vehicle_process_imports_only_what_it_needs() -> None:

@@ -21,7 +21,7 @@ from jax.experimental.jet import jet
 
 import flatswarm  # noqa: F401  (enables float64)
 from flatswarm._errors import StructureError
-from flatswarm._jetcompat import KNOWN_PRIMITIVES, WORKS, find_unsupported, probe
+from flatswarm.model._jetcompat import KNOWN_PRIMITIVES, WORKS, find_unsupported, probe
 
 Fn = Callable[[jax.Array], Any]
 Case = tuple[Fn, jax.Array]

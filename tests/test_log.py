@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import flatswarm as fs
-from flatswarm._log import positions, read_mcap
+from flatswarm.simulation._log import positions, read_mcap
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import your_own_network as platoon

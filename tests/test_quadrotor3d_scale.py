@@ -12,8 +12,8 @@ import pytest
 
 import flatswarm as fs
 from flatswarm import CellList, FlatswarmError
-from flatswarm._neighbours import all_others
 from flatswarm.experiments import Scenario, simulate
+from flatswarm.neighbours._cells import all_others
 from flatswarm.systems import (
     downwash3d_coupling,
     downwash3d_tail_bound,

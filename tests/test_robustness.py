@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from flatswarm import FlatswarmError, Network, simulate
-from flatswarm._flatmap import build_flat_outputs
 from flatswarm.control import (
     AccelerometerObserver,
     AgentView,
@@ -28,6 +27,7 @@ from flatswarm.control import (
 )
 from flatswarm.experiments import Scenario, controller, initial_state, plant_network, reference
 from flatswarm.experiments._robustness import format_robustness, plot_robustness, run_robustness
+from flatswarm.model._flatmap import build_flat_outputs
 from flatswarm.systems import QuadrotorParams, downwash_coupling, planar_quadrotor
 
 SC = Scenario(vehicles=3, duration=0.5, controller="exact")

@@ -370,7 +370,7 @@ def test_fly_cli_kill_exits_zero_and_reports(tmp_path: Path) -> None:
     assert (tmp_path / "flight.json").is_file() and (tmp_path / "trajectories.npz").is_file()
     assert "Traceback" not in proc.stderr
     # The MCAP log holds every vehicle's pose at every tick, as trajectories.npz has it.
-    from flatswarm._log import read_mcap
+    from flatswarm.simulation._log import read_mcap
 
     log, states = read_mcap(tmp_path / "trajectories.mcap"), np.load(tmp_path / "trajectories.npz")
     assert len(log["/poses"]) == 200 and len(log["/references"]) == 200

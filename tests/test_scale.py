@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import flatswarm as fs
-from flatswarm import _graph, _sums
-from flatswarm._neighbours import CellList, all_others
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
+from flatswarm.model import _graph, _sums
+from flatswarm.neighbours._cells import CellList, all_others
 from flatswarm.systems import (
     downwash_coupling,
     downwash_tail_bound,

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import flatswarm as fs
-from flatswarm._setup import digest_mismatch
 from flatswarm.cli import main
 from flatswarm.experiments import Scenario, crossing_setup, scenario_setup, simulate
+from flatswarm.simulation._setup import digest_mismatch
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = f"{ROOT / 'examples' / 'your_own_network.py'}:setup"

@@ -13,8 +13,6 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from . import control, systems  # noqa: E402
-from ._allocate import allocate, run_growing, sample_outputs  # noqa: E402
-from ._coupling import Coupling  # noqa: E402
 from ._errors import (  # noqa: E402
     FlatswarmError,
     NonFiniteError,
@@ -22,20 +20,6 @@ from ._errors import (  # noqa: E402
     SingularityError,
     StructureError,
 )
-from ._factory import load_setup, parse_set  # noqa: E402
-from ._graph import (  # noqa: E402
-    ancestors,
-    information_set_sizes,
-    information_sets,
-    k_hop,
-    one_hop,
-)
-from ._neighbours import CapacityError, CellList, Neighbours  # noqa: E402
-from ._network import Network  # noqa: E402
-from ._result import SimulationResult  # noqa: E402
-from ._setup import Setup, SetupSource  # noqa: E402
-from ._simulator import Record, rollout, simulate  # noqa: E402
-from ._subsystem import PureFeedbackSystem  # noqa: E402
 from .control import (  # noqa: E402
     AccelerometerObserver,
     AgentView,
@@ -44,6 +28,22 @@ from .control import (  # noqa: E402
     ModelBased,
     Observation,
 )
+from .model._coupling import Coupling  # noqa: E402
+from .model._graph import (  # noqa: E402
+    ancestors,
+    information_set_sizes,
+    information_sets,
+    k_hop,
+    one_hop,
+)
+from .model._network import Network  # noqa: E402
+from .model._subsystem import PureFeedbackSystem  # noqa: E402
+from .neighbours._allocate import allocate, run_growing, sample_outputs  # noqa: E402
+from .neighbours._cells import CapacityError, CellList, Neighbours  # noqa: E402
+from .simulation._factory import load_setup, parse_set  # noqa: E402
+from .simulation._result import SimulationResult  # noqa: E402
+from .simulation._setup import Setup, SetupSource  # noqa: E402
+from .simulation._simulator import Record, rollout, simulate  # noqa: E402
 
 __version__ = "0.2.0"
 

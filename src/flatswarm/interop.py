@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import NonFiniteError, ShapeError
-from ._network import Network, broadcast_params
+from .model._network import Network, broadcast_params
 
 __all__ = [
     "flat_from_zflag",

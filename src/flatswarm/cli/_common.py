@@ -233,7 +233,7 @@ def _add_timing(summary: dict[str, Any], timing: dict[str, float], wall: float, 
 
 def _check_record_size(steps: int, n: int, r: int, m: int) -> None:
     """``--record`` refused up front when its series would exceed the simulator's limit."""
-    from .._simulator import MAX_RECORD_BYTES, Record
+    from ..simulation._simulator import MAX_RECORD_BYTES, Record
 
     size = steps * Record(series=True).bytes_per_step(n, r, m, 2)
     if size > MAX_RECORD_BYTES:

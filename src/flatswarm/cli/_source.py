@@ -61,8 +61,8 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
 
 def setup_source(args: argparse.Namespace) -> Any:
     """The :class:`~flatswarm.SetupSource` the options name (see module); checked, unbuilt."""
-    from .._factory import parse_set
-    from .._setup import SetupSource
+    from ..simulation._factory import parse_set
+    from ..simulation._setup import SetupSource
 
     given = _given(args)
     bw = given.pop("disturbance_observer", None)
@@ -114,7 +114,7 @@ def simulate_setup(args: argparse.Namespace) -> int:
     import time
     import warnings
 
-    from .._simulator import simulate
+    from ..simulation._simulator import simulate
 
     if args.record:
         raise FlatswarmError("argument --record: not available with --setup (a Setup records "

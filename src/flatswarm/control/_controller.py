@@ -18,12 +18,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _graph, _sums
-from .._coupling import Coupling
 from .._errors import FlatswarmError, ShapeError, StructureError
-from .._neighbours import CellList, NeighbourCache, Neighbours, cache_init, cache_update
-from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
+from ..model import _graph, _sums
+from ..model._coupling import Coupling
+from ..model._network import Network
+from ..neighbours._cells import CellList, NeighbourCache, Neighbours, cache_init, cache_update
 from ._disturbance import DisturbanceObserver, DisturbanceState
 from ._gain import as_gain
 from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue

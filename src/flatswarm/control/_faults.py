@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError, ShapeError
-from .._neighbours import CellList, NeighbourCache
-from .._network import Network
 from .._types import Array, FlatState, JointInput, VirtualInput
+from ..model._network import Network
+from ..neighbours._cells import CellList, NeighbourCache
 from ._controller import FlatnessController
 from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
 from ._measurement import AbstractMeasurement, FlatMapOfModel, ModelBased, Observation

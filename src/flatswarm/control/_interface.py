@@ -7,8 +7,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import Any, NamedTuple
 
-from .._neighbours import CellList, NeighbourCache
 from .._types import Array, FlatState, JointInput, VirtualInput
+from ..neighbours._cells import CellList, NeighbourCache
 from ._disturbance import DisturbanceState
 from ._measurement import Observation
 
@@ -98,7 +98,7 @@ class AbstractController(ABC):
         """Each list's statistics in the controller ``state``, by its :meth:`neighbour_lists`
         name: (5,) int32 [most candidates of one subsystem, fullest run of cells, most
         candidates in all, 1 if a list was used beyond its skin, builds], as
-        :attr:`NeighbourCache.stats <flatswarm._neighbours.NeighbourCache.stats>`; the maxima
+        :attr:`NeighbourCache.stats <flatswarm.neighbours._cells.NeighbourCache.stats>`; the maxima
         are over the run so far. Traceable. Default: none."""
         return {}
 

@@ -16,10 +16,10 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .._coupling import Coupling
 from .._errors import FlatswarmError
-from .._network import Network
 from .._types import Array, FlatState, JointState, VirtualInput
+from ..model._coupling import Coupling
+from ..model._network import Network
 
 
 class Observation(NamedTuple):

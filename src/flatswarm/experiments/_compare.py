@@ -27,10 +27,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError
-from .._setup import Setup
-from .._simulator import simulate as run_simulation
 from ..baselines.nmpc import DEFAULT_SOLVER
 from ..control import AgentView, FlatnessController, Observation
+from ..simulation._setup import Setup
+from ..simulation._simulator import simulate as run_simulation
 from . import _simulation as crossing
 from ._scenario import Scenario
 from ._setups import FACTORY, scenario_of, scenario_setup

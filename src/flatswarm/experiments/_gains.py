@@ -3,9 +3,9 @@
 The flat LQR weight q (Q = q·I, R = r·I) is swept for Nominal, Approximate and Exact on the same
 scenario. The gains are computed on the host by :func:`~flatswarm.control.flat_lqr_gain` (where
 their stability is checked), stacked, and the closed loop is vmapped over the stack: one compiled
-call per controller, however many q. Each run is then checked by :func:`flatswarm._simulator.finish`
-exactly as :func:`simulate` checks it, so a run that left the region or diverged is reported as
-failed, with the message, never dropped.
+call per controller, however many q. Each run is then checked by
+:func:`flatswarm.simulation._finish.finish` exactly as :func:`simulate` checks it, so a run that
+left the region or diverged is reported as failed, with the message, never dropped.
 
 Control effort is ∫‖u‖² dt over the run, summed over vehicles: Σ_i Σ_k ‖u^i_k‖² τ, with u the
 plant's input (T̈ [N/s²], τ [N m]) held over each step. The two components have different units;
@@ -33,11 +33,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError, NonFiniteError, SingularityError
-from .._network import Network
-from .._setup import Setup
-from .._simulator import Record, Reference, finish, rollout
 from .._types import Array
 from ..control import FlatnessController, LQRWeights, flat_lqr_gain
+from ..model._network import Network
+from ..simulation._setup import Setup
+from ..simulation._simulator import Record, Reference, finish, rollout
 from ._scenario import Scenario
 from ._setups import flatness_controller
 from ._simulation import controller, initial_state, plant_network, reference, size_capacities
@@ -258,8 +258,8 @@ def _nmpc_sweep(
 ) -> list[dict[str, Any]]:
     """The nominal-model NMPC over its position weight: its stiffness is its gain (cheap: the
     nominal NLP solves in a few ms). Rows as the flatness rows, ``q`` holding w_pos."""
-    from .._simulator import simulate
     from ..baselines import NMPC, NMPCOptions
+    from ..simulation._simulator import simulate
 
     out = []
     for w in NMPC_W_POS:

@@ -1,13 +1,14 @@
 """Robustness Monte Carlo (issue 9, §4): sensor noise, plant/model mismatch, lost messages.
 
 Each (axis, measurement, controller) is one compiled call: the closed loop
-(:func:`flatswarm._simulator.rollout`) vmapped over every (grid point, seed) pair, then each run
-checked by :func:`~flatswarm._simulator.finish`. The study is compile-bound: a batch of 64 runs
-takes about a second, its compilation several. A run that left the valid region or diverged is a
-*failure*: counted in its row, never dropped silently; the quantiles of e_pos are over the runs
-that did not fail. Everything is a pure function of the base seed: ``PRNGKey(seed)`` is folded
-with the axis and split per grid point, then per seed, and every controller sees the same keys
-(common random numbers, so the controllers are compared on the same draws).
+(:func:`flatswarm.simulation._simulator.rollout`) vmapped over every (grid point, seed) pair,
+then each run checked by :func:`~flatswarm.simulation._finish.finish`. The study is
+compile-bound: a batch of 64 runs takes about a second, its compilation several. A run that left
+the valid region or diverged is a *failure*: counted in its row, never dropped silently; the
+quantiles of e_pos are over the runs that did not fail. Everything is a pure function of the base
+seed: ``PRNGKey(seed)`` is folded with the axis and split per grid point, then per seed, and
+every controller sees the same keys (common random numbers, so the controllers are compared on
+the same draws).
 
 With a :class:`~flatswarm.Setup` the study runs the Setup's own FlatnessController on its plant,
 x0, reference, t1 and dt (see :func:`run_robustness`): noise on what its measurement measures,
@@ -28,11 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError
-from .._network import Network
-from .._setup import Reference, Setup
-from .._simulator import Record, finish, rollout
 from .._types import Array
 from ..control import AccelerometerObserver, FlatnessController, LossyLinks, NoisySensor
+from ..model._network import Network
+from ..simulation._setup import Reference, Setup
+from ..simulation._simulator import Record, finish, rollout
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
 from ._scenario import ALL_PAIRS_MAX, Scenario
 from ._setups import flatness_controller

@@ -557,7 +557,7 @@ class Scenario:
         all pairs, an order of magnitude from the CPU benchmarks only (compilation not
         included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
         """
-        from .._simulator import SERIES_AUTO_BYTES
+        from ..simulation._simulator import SERIES_AUTO_BYTES
 
         try:
             n = float(self.vehicles)

@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from .._factory import load_setup
-from .._setup import Setup, SetupSource
+from ..simulation._factory import load_setup
+from ..simulation._setup import Setup, SetupSource
 from ._scenario import ALL_PAIRS_MAX, Scenario
 from ._simulation import (
     channels,

@@ -19,14 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _allocate
-from .._allocate import SIZING_SAMPLES, Sizes, allocate, sample_outputs
-from .._coupling import Coupling
-from .._neighbours import all_others
-from .._network import Network
-from .._result import SimulationResult
-from .._simulator import Record, finish, rollout
-from .._simulator import simulate as run_simulation
 from .._types import Array
 from ..control import (
     AccelerometerObserver,
@@ -35,6 +27,14 @@ from ..control import (
     LQRWeights,
     ModelBased,
 )
+from ..model._coupling import Coupling
+from ..model._network import Network
+from ..neighbours import _allocate
+from ..neighbours._allocate import SIZING_SAMPLES, Sizes, allocate, sample_outputs
+from ..neighbours._cells import all_others
+from ..simulation._result import SimulationResult
+from ..simulation._simulator import Record, finish, rollout
+from ..simulation._simulator import simulate as run_simulation
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")

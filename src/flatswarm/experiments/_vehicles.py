@@ -18,9 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental.jet import jet
 
-from .._coupling import Coupling
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._coupling import Coupling
+from ..model._subsystem import PureFeedbackSystem
 from ..systems import downwash_coupling, load_quadrotor_params, planar_quadrotor, vehicle_params
 from ..systems._downwash import taper_step
 from ..systems._downwash3d import NODES, downwash3d_coupling

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .._setup import Setup
+from ..simulation._setup import Setup
 from ._loop import wait_roster
 from ._options import FlightOptions, default_cache_dir
 from ._program import check_setup

@@ -12,7 +12,7 @@ persistent cache):
   ``per_agent=True``).
 
 The world calls :meth:`Program.world_tick`: the simulator's own plant step and checks
-(:func:`flatswarm._plant.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
+(:func:`flatswarm.simulation._plant.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
 """
 
 from __future__ import annotations
@@ -25,15 +25,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _sums
 from .._errors import FlatswarmError
-from .._flatmap import build_flat_outputs
-from .._graph import one_hop
-from .._network import Network
-from .._plant import plant_checks, plant_step
-from .._setup import Setup
 from ..control import AgentView, FlatnessController
 from ..control._measurement import AccelerometerObserver, Observation, ObserverState
+from ..model import _sums
+from ..model._flatmap import build_flat_outputs
+from ..model._graph import one_hop
+from ..model._network import Network
+from ..simulation._plant import plant_checks, plant_step
+from ..simulation._setup import Setup
 from ._messages import Layouts
 
 #: Reference instants at which the member capacity K is sized.

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .._errors import FlatswarmError
-from .._setup import Setup, digest_mismatch
+from ..simulation._setup import Setup, digest_mismatch
 from ._options import FlightOptions
 from ._program import Program
 from ._stats import merge, peak_rss_mib, percentiles
@@ -70,7 +70,7 @@ class FlightResult:
     def save(self, folder: str | Path) -> list[Path]:
         """``flight.json`` (the summary), ``trajectories.npz`` (t, states, inputs, errors) and,
         where the ``mcap`` package is installed and the flight not too long,
-        ``trajectories.mcap`` (:func:`flatswarm._log.write_mcap`, for Foxglove)."""
+        ``trajectories.mcap`` (:func:`flatswarm.simulation._log.write_mcap`, for Foxglove)."""
         out = Path(folder)
         a = out / "flight.json"
         a.write_text(json.dumps(self.stats))
@@ -87,7 +87,7 @@ class FlightResult:
         import jax
         import jax.numpy as jnp
 
-        from .._log import MAX_LOG_VEHICLE_STEPS, write_mcap
+        from ..simulation._log import MAX_LOG_VEHICLE_STEPS, write_mcap
 
         K, N = self.states.shape[:2]
         if K * N > MAX_LOG_VEHICLE_STEPS or importlib.util.find_spec("mcap") is None:

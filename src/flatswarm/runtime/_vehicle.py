@@ -580,7 +580,7 @@ def run_vehicle(
 ) -> int:  # fmt: skip
     """One vehicle, in this process, from start-up to its report (see module). Returns the exit
     code: 0 flown, 1 the world went away or a start-up hook failed, 3 refused."""
-    from .._setup import SetupSource
+    from ..simulation._setup import SetupSource
     from ._options import default_cache_dir
     from ._result import refusal
     from ._transport import key, open_retrying

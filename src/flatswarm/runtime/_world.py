@@ -3,10 +3,10 @@ inputs it receives, and ends the flight with its summary.
 
 The world runs in ``flatswarm world`` (vehicles started elsewhere, by hand or by a host's own
 launcher) or inside ``flatswarm fly`` (its local vehicles as children). Its plant step is the
-simulator's (:func:`flatswarm._plant.plant_step`). It serves the flight's description on the
-queryable ``flatswarm/<run>/world/info``: the Setup's digest, the member capacity, the options and
-the deadline; a vehicle whose own Setup has another digest is refused, and the flight ends with
-exit 3, never a wrong flight.
+simulator's (:func:`flatswarm.simulation._plant.plant_step`). It serves the flight's description
+on the queryable ``flatswarm/<run>/world/info``: the Setup's digest, the member capacity, the
+options and the deadline; a vehicle whose own Setup has another digest is refused, and the flight
+ends with exit 3, never a wrong flight.
 
 Bounds (nothing waits forever): start-up ``FlightOptions.startup_bound(N)``; each tick
 ``tick_timeout`` (lockstep) or one period (``rate``); the end ``SHUTDOWN_GRACE_S``.
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import FlatswarmError
-from .._setup import Setup
+from ..simulation._setup import Setup
 from . import _messages as msg
 from ._loop import Crew, Remote, fly_loop, wait_roster
 from ._options import SHUTDOWN_GRACE_S, FlightOptions

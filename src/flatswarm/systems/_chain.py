@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._subsystem import PureFeedbackSystem
 
 
 def _shift(*args: Array) -> Array:

@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import erf
 
-from .._coupling import Coupling
 from .._errors import FlatswarmError
-from .._neighbours import CellList
 from .._types import Array
+from ..model._coupling import Coupling
+from ..neighbours._cells import CellList
 from ._quadrotor import QuadrotorParams, load_quadrotor_params
 
 Mode = Literal["exact", "approximate"]

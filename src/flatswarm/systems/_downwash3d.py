@@ -47,10 +47,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import erfc
 
-from .._coupling import Coupling
 from .._errors import FlatswarmError
-from .._neighbours import CellList
 from .._types import Array
+from ..model._coupling import Coupling
+from ..neighbours._cells import CellList
 from ._downwash import TAPER, list_support, reach_pair, taper_step
 from ._quadrotor3d import Quadrotor3DParams, load_quadrotor3d_params
 

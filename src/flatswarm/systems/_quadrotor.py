@@ -13,8 +13,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._subsystem import PureFeedbackSystem
 from ._params import check_fields, load_params, per_vehicle_table
 
 

@@ -34,8 +34,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._subsystem import PureFeedbackSystem
 from ._params import check_fields, load_params, per_vehicle_table
 
 #: Parameters that may differ between vehicles (gravity and the downwash constants are shared).

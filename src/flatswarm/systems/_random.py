@@ -17,10 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._coupling import Coupling
-from .._network import Network
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._coupling import Coupling
+from ..model._network import Network
+from ..model._subsystem import PureFeedbackSystem
 
 Parts = Callable[[tuple[Array, ...]], tuple[Array, Array]]
 

@@ -10,8 +10,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from .._subsystem import PureFeedbackSystem
 from .._types import Array
+from ..model._subsystem import PureFeedbackSystem
 
 
 def _f1(x1: Array, x2: Array, p: Any) -> Array:

@@ -14,12 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import FlatswarmError, ShapeError, StructureError
+from .._types import Array
 from . import _jetcompat, _structure, _sums
 from ._coupling import Coupling
-from ._errors import FlatswarmError, ShapeError, StructureError
 from ._flatmap import build_flat_to_state, build_state_to_flat
 from ._signature import params_or_empty
-from ._types import Array
 
 if TYPE_CHECKING:
     from ._network import Network

@@ -14,7 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ._errors import FlatswarmError
+from .._errors import FlatswarmError
 from ._setup import Setup, SetupSource, _jsonable, _kind
 
 #: Longest factory reference accepted (a guard against a command line typed wrong).

@@ -17,16 +17,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FlatswarmError, NonFiniteError, ShapeError
-from ._finish import _NEVER, CHECKS, _controller_lists, finish
-from ._flatmap import build_flat_outputs
-from ._neighbours import (
+from .._errors import FlatswarmError, NonFiniteError, ShapeError
+from .._types import Array, JointState
+from ..control import AbstractController, Observation
+from ..model._flatmap import build_flat_outputs
+from ..model._network import Network
+from ..neighbours._cells import (
     Neighbours,
     cache_init,
     cache_update,
     mark_stale,
 )
-from ._network import Network
+from ._finish import _NEVER, CHECKS, _controller_lists, finish
 from ._plant import plant_checks, plant_step
 from ._result import SimulationResult
 from ._setup import (
@@ -37,8 +39,6 @@ from ._setup import (
     step_count,
     tracked_axes,
 )
-from ._types import Array, JointState
-from .control import AbstractController, Observation
 
 #: Largest recorded series, in bytes, before simulate refuses the run.
 MAX_RECORD_BYTES = 8 * 2**30

@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FlatswarmError
-from ._types import Array
+from .._errors import FlatswarmError
+from .._types import Array
 
 
 class Neighbours(NamedTuple):

@@ -166,9 +166,9 @@ class SimulationResult:
         return out
 
     def save_log(self, path: str | Path) -> Path | None:
-        """Write the series as an MCAP log for Foxglove (:func:`flatswarm._log.write_mcap`):
-        poses, references, inputs, errors and channels. None if no series were kept or the log
-        would exceed ``MAX_LOG_VEHICLE_STEPS``."""
+        """Write the series as an MCAP log for Foxglove
+        (:func:`flatswarm.simulation._log.write_mcap`): poses, references, inputs, errors and
+        channels. None if no series were kept or the log would exceed ``MAX_LOG_VEHICLE_STEPS``."""
         from ._log import MAX_LOG_VEHICLE_STEPS, write_mcap
 
         if self.outputs is None or self.outputs.size // max(self.outputs.shape[-1], 1) > (

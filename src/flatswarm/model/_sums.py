@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 import jax
 import jax.numpy as jnp
 
-from ._neighbours import Neighbours, all_others
+from .._types import Array, JointState
+from ..neighbours._cells import Neighbours, all_others
 from ._signature import params_or_empty
-from ._types import Array, JointState
 
 if TYPE_CHECKING:
     from ._coupling import Coupling

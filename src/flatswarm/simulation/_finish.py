@@ -10,12 +10,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FlatswarmError, NonFiniteError, SingularityError
-from ._neighbours import CapacityError, CellList
-from ._network import Network
+from .._errors import FlatswarmError, NonFiniteError, SingularityError
+from ..control import AbstractController
+from ..model._network import Network
+from ..neighbours._cells import CapacityError, CellList
 from ._result import SimulationResult
 from ._setup import Reference, tracked_axes
-from .control import AbstractController
 
 #: Sentinel step of a check that never failed.
 _NEVER = 2**31 - 1

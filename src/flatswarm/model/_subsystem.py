@@ -13,9 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import NonFiniteError, ShapeError, SingularityError, StructureError
+from .._errors import NonFiniteError, ShapeError, SingularityError, StructureError
+from .._types import Array
 from ._signature import check_signature, params_or_empty
-from ._types import Array
 
 #: Reciprocal condition number below which a Jacobian of Assumption 1 counts as singular.
 SINGULAR_RCOND = 1e-10

@@ -26,12 +26,12 @@ import jax
 import jax.numpy as jnp
 from jax.experimental.jet import jet
 
+from .._types import Array, FlatState, JointInput, JointState, VirtualInput
+from ..neighbours._cells import Neighbours
 from . import _sums
 from ._coupling import Coupling
-from ._neighbours import Neighbours
 from ._signature import params_or_empty
 from ._subsystem import PureFeedbackSystem
-from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
 StageKind = Literal["uncoupled", "parallel", "top-down"]
 Mask = Array | None

@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._errors import FlatswarmError, NonFiniteError, ShapeError
-from ._network import Network
-from ._types import Array, JointInput, JointState
-from .control import AbstractController, ReferenceValue
+from .._errors import FlatswarmError, NonFiniteError, ShapeError
+from .._types import Array, JointInput, JointState
+from ..control import AbstractController, ReferenceValue
+from ..model._network import Network
 
 #: reference(t) -> (Z_ref (N, r, m), V_ref (N, m)), a pure jax function of the time t [s].
 Reference = Callable[[Array], ReferenceValue]
@@ -214,7 +214,7 @@ class Setup:
         threads or vector width compute the same floats to the last bits, not beyond; a rounded
         hash would still split on a value that straddles a rounding boundary.
         """
-        from . import __version__
+        from .. import __version__
 
         ctl = self.controller
         model = getattr(ctl, "model", None)

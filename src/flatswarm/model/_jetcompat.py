@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from jax.experimental import jet as _jet
 from jax.extend import core as _core
 
-from ._errors import StructureError
+from .._errors import StructureError
 
 __all__ = ["KNOWN_PRIMITIVES", "WORKS", "find_unsupported", "probe"]
 

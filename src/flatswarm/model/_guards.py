@@ -8,10 +8,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._errors import NonFiniteError, SingularityError, StructureError
+from .._types import Array
 from . import _structure
-from ._errors import NonFiniteError, SingularityError, StructureError
 from ._subsystem import SINGULAR_RCOND
-from ._types import Array
 
 if TYPE_CHECKING:
     from ._network import Network

@@ -23,11 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import ShapeError, StructureError
+from .._types import Adjacency, Array, JointState
+from ..neighbours._cells import CellList, Neighbours
 from . import _structure, _sums
-from ._errors import ShapeError, StructureError
-from ._neighbours import CellList, Neighbours
 from ._signature import check_signature, params_or_empty
-from ._types import Adjacency, Array, JointState
 
 Structure = Literal["lower", "strong"]
 STRUCTURES: tuple[str, ...] = ("lower", "strong")
@@ -215,17 +215,17 @@ class Coupling:
 
     # -- the user-facing evaluations (the sums live in _sums, the checks in _structure) ---
     def eval(self, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
-        """Δ(X, P), shape (N, r, m); see :func:`flatswarm._sums.evaluate`."""
+        """Δ(X, P), shape (N, r, m); see :func:`flatswarm.model._sums.evaluate`."""
         return _sums.evaluate(self, X, P, nb)
 
     def eval_row(
         self, X: JointState, i: Array, P: Any = None, nb: Neighbours | None = None
     ) -> Array:
-        """Δ^i(X, P), shape (r, m); see :func:`flatswarm._sums.evaluate_row`."""
+        """Δ^i(X, P), shape (r, m); see :func:`flatswarm.model._sums.evaluate_row`."""
         return _sums.evaluate_row(self, X, i, P, nb)
 
     def in_domain(self, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
-        """(N,) bool: ``domain`` and ``pair_domain`` hold; see :func:`flatswarm._sums.in_domain`."""
+        """(N,) bool: ``domain`` and ``pair_domain`` hold (``_sums.in_domain``)."""
         return _sums.in_domain(self, X, P, nb)
 
     def adjacency(self, X: JointState, P: Any = None) -> np.ndarray:

@@ -10,10 +10,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from . import _sums
-from ._neighbours import Neighbours
-from ._network import Network
-from ._types import Array, JointInput, JointState
+from .._types import Array, JointInput, JointState
+from ..model import _sums
+from ..model._network import Network
+from ..neighbours._cells import Neighbours
 
 Field = Callable[[JointState, JointInput], JointState]
 

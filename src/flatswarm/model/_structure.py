@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import NonFiniteError, ShapeError, StructureError
+from .._types import Array, JointState
 from . import _sums
-from ._errors import NonFiniteError, ShapeError, StructureError
 from ._signature import params_or_empty
 from ._sums import _take
-from ._types import Array, JointState
 
 if TYPE_CHECKING:
     from ._coupling import Coupling

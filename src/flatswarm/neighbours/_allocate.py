@@ -24,9 +24,9 @@ from typing import TypeVar
 import jax
 import jax.numpy as jnp
 
-from ._errors import FlatswarmError, ShapeError
-from ._neighbours import CapacityError, CellList
-from ._types import Array
+from .._errors import FlatswarmError, ShapeError
+from .._types import Array
+from ._cells import CapacityError, CellList
 
 #: Margin on the neighbour counts seen in the samples (and on those a rerun asks for).
 CAPACITY_MARGIN = 1.15

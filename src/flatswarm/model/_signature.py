@@ -12,7 +12,7 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
-from ._errors import ShapeError
+from .._errors import ShapeError
 
 #: What a map with no parameters receives.
 NO_PARAMS: dict[str, Any] = {}

@@ -15,12 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import NonFiniteError, ShapeError
+from .._types import Array, FlatState, JointInput, JointState, VirtualInput
 from . import _graph, _guards, _sums, _validation
 from ._coupling import Coupling
-from ._errors import NonFiniteError, ShapeError
 from ._flatmap import build_flat_to_state, build_state_to_flat, build_vector_field, stage_kinds
 from ._subsystem import SINGULAR_RCOND, PureFeedbackSystem
-from ._types import Array, FlatState, JointInput, JointState, VirtualInput
 
 
 def _as_float(name: str, a: object, shape: tuple[int, ...]) -> Array:
