@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import os
-import reprlib
 import stat
 import tomllib
 from dataclasses import asdict, dataclass, fields, replace
@@ -24,6 +23,19 @@ from typing import Any, Literal, NamedTuple
 
 from .._errors import FlatswarmError
 from ..systems._downwash3d import NODES_RANGE
+from ._fields import (  # noqa: F401 (re-exported)
+    _RANGES,
+    LQR_WEIGHT_RANGE,
+    MAX_RHO,
+    QUOTE_LIMIT,
+    _count,
+    _gib,
+    _number,
+    _range_text,
+    clip,
+    quote,
+)
+from ._reach import ALL_PAIRS_MAX, DEFAULT_REACH, plant_reach_field, resolve_reach  # noqa: F401
 from ._vehicles import PLANAR, VEHICLES, CrossingVehicle
 
 ControllerKind = Literal["exact", "approximate", "nominal"]
@@ -42,45 +54,13 @@ MAX_STEPS = PLANAR.max_steps
 MEMORY_BUDGET = 8 * 2**30
 #: Largest scenario file [bytes] :meth:`Scenario.from_toml` reads (1 MiB).
 MAX_SCENARIO_BYTES = 2**20
-#: Longest quoted value in a message [characters], ellipsis included.
-QUOTE_LIMIT = 80
-#: Bounds of the LQR weights q, r: outside them ``control.lqr`` fails or loses all precision.
-LQR_WEIGHT_RANGE = (1e-8, 1e8)
-#: Densest medium [kg/m³] (denser than any liquid at room conditions; water is 1000).
-MAX_RHO = 2e4
 #: Largest distance [m] a vehicle may travel in one run (speed · duration).
 MAX_TRAVEL = 1e5
 #: Relative tolerance of "dt divides duration".
 DIVIDE_RTOL = 1e-9
-#: Largest N whose plant sums downwash over all pairs by default (``plant_reach = "auto"``).
-ALL_PAIRS_MAX = 256
-#: Reach (R_x, R_y) [m] of the truncated plant downwash when ``plant_reach = "auto"`` and
-#: N > ``ALL_PAIRS_MAX``: full force within (2.25, 4.25) m, tapered to zero at the reach; at most
-#: 0.0093 N dropped per pair at hover (downwash_tail_bound). In the 2 m grid it keeps the next
-#: columns and two layers above: the near field, not the 1/δy² far field (README).
-DEFAULT_REACH = PLANAR.default_reach
 #: Most columns (and the most neighbour capacity) a scenario may ask for.
 MAX_COLUMNS = 10**6
 MAX_CAPACITY = 4096
-
-# (low, high, low end open): every number has a finite range.
-_RANGES: dict[str, tuple[float, float, bool]] = {
-    "cutoff": (0.0, 1e3, True),  # m
-    "speed": (0.0, 100.0, False),  # m/s
-    "duration": (0.0, math.inf, True),  # s; bounded through the step count
-    "dt": (1e-6, 1.0, False),  # s
-    "rho": (0.0, MAX_RHO, False),  # kg/m³
-    "spacing": (0.0, 1e3, False),  # m
-    "column_spacing": (0.0, 1e3, False),  # m
-    "stagger": (0.0, 1e3, False),  # m
-    "plant_reach": (0.0, 1e4, True),  # m
-    "altitudes": (-1e4, 1e4, False),  # m
-    "observer_bandwidth": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt with the sensor measurement
-    "disturbance_observer": (0.0, 1e6, True),  # rad/s; also ≤ 1/dt
-    "lqr_q": (*LQR_WEIGHT_RANGE, False),
-    "lqr_r": (*LQR_WEIGHT_RANGE, False),
-    "turn": (-360.0, 360.0, False),  # deg
-}
 
 #: The fields only some vehicles read (each vehicle's ``own``); any other vehicle refuses them
 #: unless they keep their default.
@@ -94,75 +74,6 @@ RENAMED = {"per_layer": "columns", "layer_spacing": "spacing", "lane_spacing": "
 #: are filled in on construction (typed as what they become).
 _BY_VEHICLE: Any = None
 
-_REPR = reprlib.Repr()
-_REPR.maxstring = QUOTE_LIMIT
-_REPR.maxother = QUOTE_LIMIT
-_REPR.maxlong = 40
-_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 6
-_REPR.maxlevel = 3
-
-
-def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
-    """``repr(value)`` escaped onto one line and capped at ``limit`` characters ("..." marks a cut).
-
-    Never raises: an int too long for ``str`` or an object whose ``repr`` fails is named by type.
-    """
-    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
-        s = f"<int of {value.bit_length()} bits>"
-    else:
-        try:
-            s = _REPR.repr(value)
-        except Exception:
-            s = f"<{type(value).__name__}>"
-    s = "".join(c if c.isprintable() else repr(c)[1:-1] for c in s)
-    if len(s) <= limit:
-        return s
-    half = max(0, limit - 3) // 2
-    return s[:half] + "..." + s[len(s) - half :]
-
-
-def clip(text: str, limit: int = 300) -> str:
-    """Free text (an OS or parser message) escaped onto one line and capped at ``limit``."""
-    text = text[: 2 * limit]
-    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _range_text(lo: float, hi: float, lo_open: bool) -> str:
-    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{']' if math.isfinite(hi) else ')'}"
-
-
-def plant_reach_field(reach: Any, names: str) -> str | tuple[float, float]:
-    """A scenario's ``plant_reach`` checked: "auto", "all", or two numbers (``names``, e.g.
-    "[R_x, R_y]") above half a vehicle plus the taper (0.65 m) and the taper (0.5 m)."""
-    if isinstance(reach, str) and reach in ("auto", "all"):
-        return reach
-    if isinstance(reach, (tuple, list)) and len(reach) == 2:
-        a, b = (_number("plant_reach", v) for v in reach)
-        if a <= 0.65 or b <= 0.5:
-            raise FlatswarmError(
-                f"scenario field 'plant_reach': {names} must exceed [0.65, 0.5] m (half a "
-                f"vehicle plus the 0.5 m taper), got {quote(reach)}"
-            )
-        return (a, b)
-    raise FlatswarmError(
-        f'scenario field \'plant_reach\' must be "auto", "all" or two numbers {names}, '
-        f"got {quote(reach)}"
-    )
-
-
-def resolve_reach(
-    plant_reach: str | tuple[float, float], n: int, default: tuple[float, float]
-) -> tuple[float, float] | None:
-    """A checked ``plant_reach`` as a reach, or None for all pairs ("all", and "auto" up to
-    ``ALL_PAIRS_MAX`` vehicles; "auto" above: ``default``)."""
-    if plant_reach == "all" or (plant_reach == "auto" and n <= ALL_PAIRS_MAX):
-        return None
-    if plant_reach == "auto":
-        return default
-    assert isinstance(plant_reach, tuple)
-    return (float(plant_reach[0]), float(plant_reach[1]))
-
 
 def controller_field(controller: Any) -> None:
     """A scenario's ``controller`` checked: one of ``CONTROLLERS``."""
@@ -171,35 +82,6 @@ def controller_field(controller: Any) -> None:
             f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
             f"got {quote(controller)}"
         )
-
-
-def _number(name: str, v: Any) -> float:
-    """``v`` as a finite float inside the field's range, else a :class:`FlatswarmError`."""
-    lo, hi, lo_open = _RANGES[name]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise FlatswarmError(f"scenario field '{name}' must be a number, got {quote(v)}")
-    try:
-        x = float(v)
-    except OverflowError:
-        x = math.inf if v > 0 else -math.inf
-    if not math.isfinite(x):
-        raise FlatswarmError(f"scenario field '{name}' must be finite, got {quote(v)}")
-    allowed = f"(allowed: {_range_text(lo, hi, lo_open)})"
-    if lo_open and x <= lo:
-        raise FlatswarmError(f"scenario field '{name}' must be > {lo:g} {allowed}, got {quote(v)}")
-    if not lo_open and x < lo:
-        raise FlatswarmError(f"scenario field '{name}' must be >= {lo:g} {allowed}, got {quote(v)}")
-    if x > hi:
-        raise FlatswarmError(f"scenario field '{name}' must be <= {hi:g} {allowed}, got {quote(v)}")
-    return x
-
-
-def _count(k: int) -> str:
-    return str(k) if k < 10**9 else f"{k:.3g}"
-
-
-def _gib(nbytes: float) -> str:
-    return f"{nbytes / 2**30:.3g} GiB"
 
 
 class Estimate(NamedTuple):
