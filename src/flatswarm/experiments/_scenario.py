@@ -13,16 +13,11 @@ allocated (:meth:`Scenario.estimate`), and every value quoted in a message is es
 
 from __future__ import annotations
 
-import math
-import os
-import stat
-import tomllib
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
-from .._errors import FlatswarmError
-from ..systems._downwash3d import NODES_RANGE
+from . import _scenario_size as _size
 from ._fields import (  # noqa: F401 (re-exported)
     _RANGES,
     LQR_WEIGHT_RANGE,
@@ -36,63 +31,38 @@ from ._fields import (  # noqa: F401 (re-exported)
     quote,
 )
 from ._reach import ALL_PAIRS_MAX, DEFAULT_REACH, plant_reach_field, resolve_reach  # noqa: F401
-from ._vehicles import PLANAR, VEHICLES, CrossingVehicle
+from ._scenario_checks import (  # noqa: F401 (re-exported)
+    CONTROLLERS,
+    DIVIDE_RTOL,
+    MAX_CAPACITY,
+    MAX_CLIMBS,
+    MAX_COLUMNS,
+    MAX_TRAVEL,
+    MEASUREMENTS,
+    ORDERINGS,
+    VEHICLE_FIELDS,
+    _is_default,
+    check_scenario,
+    controller_field,
+)
+from ._scenario_size import MAX_STEPS, MEMORY_BUDGET, Estimate  # noqa: F401 (re-exported)
+from ._scenario_toml import (  # noqa: F401 (re-exported)
+    MAX_SCENARIO_BYTES,
+    RENAMED,
+    _check_regular,
+    _key,
+    _os_reason,
+    _read_toml,
+    scenario_from_toml,
+)
+from ._vehicles import VEHICLES, CrossingVehicle
 
 ControllerKind = Literal["exact", "approximate", "nominal"]
 OrderingKind = Literal["index", "altitude"]
-ORDERINGS: tuple[str, ...] = ("index", "altitude")
-#: Most climbs one scenario may list.
-MAX_CLIMBS = 1000
 MeasurementKind = Literal["model", "sensor"]
-CONTROLLERS: tuple[str, ...] = ("exact", "approximate", "nominal")
-MEASUREMENTS: tuple[str, ...] = ("model", "sensor")
-
-#: Most simulation steps (duration / dt) one planar scenario may ask for (each vehicle's
-#: ``max_steps``).
-MAX_STEPS = PLANAR.max_steps
-#: Most memory [bytes] a run may need by :meth:`Scenario.estimate` (8 GiB).
-MEMORY_BUDGET = 8 * 2**30
-#: Largest scenario file [bytes] :meth:`Scenario.from_toml` reads (1 MiB).
-MAX_SCENARIO_BYTES = 2**20
-#: Largest distance [m] a vehicle may travel in one run (speed · duration).
-MAX_TRAVEL = 1e5
-#: Relative tolerance of "dt divides duration".
-DIVIDE_RTOL = 1e-9
-#: Most columns (and the most neighbour capacity) a scenario may ask for.
-MAX_COLUMNS = 10**6
-MAX_CAPACITY = 4096
-
-#: The fields only some vehicles read (each vehicle's ``own``); any other vehicle refuses them
-#: unless they keep their default.
-VEHICLE_FIELDS = frozenset(
-    {"measurement", "torque", "altitudes", "observer_bandwidth", "capacity", "climbs", "turn",
-     "nodes"}
-)  # fmt: skip
-#: Field names of the former 3D scenario, named in the message that refuses them.
-RENAMED = {"per_layer": "columns", "layer_spacing": "spacing", "lane_spacing": "column_spacing"}
 #: "Use the vehicle's default": the fields whose default depends on ``system`` start as this and
 #: are filled in on construction (typed as what they become).
 _BY_VEHICLE: Any = None
-
-
-def controller_field(controller: Any) -> None:
-    """A scenario's ``controller`` checked: one of ``CONTROLLERS``."""
-    if not isinstance(controller, str) or controller not in CONTROLLERS:
-        raise FlatswarmError(
-            f"scenario field 'controller' must be one of {', '.join(CONTROLLERS)}, "
-            f"got {quote(controller)}"
-        )
-
-
-class Estimate(NamedTuple):
-    """Rough cost of one ``simulate`` run (see :meth:`Scenario.estimate`)."""
-
-    steps: int
-    memory_bytes: float
-    seconds: float
-
-    def __str__(self) -> str:
-        return f"{_count(self.steps)} steps, {_gib(self.memory_bytes)}, {self.seconds:.3g} s"
 
 
 @dataclass(frozen=True)
@@ -189,221 +159,12 @@ class Scenario:
     disturbance_observer: float | None = None
 
     def __post_init__(self) -> None:
-        vehicle = self._fill_vehicle()
-        n = self.vehicles
-        most = vehicle.max_vehicles or math.inf
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= most:
-            allowed = ">= 1" if most == math.inf else f"in [1, {most}]"
-            raise FlatswarmError(
-                f"scenario field 'vehicles' must be an integer {allowed}, got {quote(n)}"
-            )
-        c = self.columns
-        if isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_COLUMNS:
-            raise FlatswarmError(
-                f"scenario field 'columns' must be an integer in [1, {MAX_COLUMNS}], got {quote(c)}"
-            )
-        k = self.capacity
-        if k is not None and (
-            isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_CAPACITY
-        ):
-            raise FlatswarmError(
-                f"scenario field 'capacity' must be an integer in [1, {MAX_CAPACITY}] (or absent "
-                f"for automatic), got {quote(k)}"
-            )
-        object.__setattr__(
-            self, "plant_reach", plant_reach_field(self.plant_reach, vehicle.reach_names)
-        )
-        controller_field(self.controller)
-        if not isinstance(self.measurement, str) or self.measurement not in MEASUREMENTS:
-            raise FlatswarmError(
-                f"scenario field 'measurement' must be one of {', '.join(MEASUREMENTS)}, "
-                f"got {quote(self.measurement)}"
-            )
-        if not isinstance(self.cutoff, (tuple, list)) or len(self.cutoff) != 2:
-            raise FlatswarmError(
-                f"scenario field 'cutoff' must be two numbers, got {quote(self.cutoff)}"
-            )
-        object.__setattr__(self, "cutoff", tuple(_number("cutoff", c) for c in self.cutoff))
-        for name in (
-            "speed", "duration", "dt", "rho", "spacing", "observer_bandwidth", "lqr_q", "lqr_r",
-            "column_spacing", "stagger",
-        ):  # fmt: skip
-            object.__setattr__(self, name, _number(name, getattr(self, name)))
-        if self.turn is not None:
-            object.__setattr__(self, "turn", _number("turn", self.turn))
-        if self.disturbance_observer is not None:
-            bw = _number("disturbance_observer", self.disturbance_observer)
-            object.__setattr__(self, "disturbance_observer", bw)
-        if self.nodes is not None:
-            lo, hi = NODES_RANGE
-            k = self.nodes
-            if isinstance(k, bool) or not isinstance(k, int) or not lo <= k <= hi:
-                raise FlatswarmError(
-                    f"scenario field 'nodes' must be an integer in [{lo}, {hi}], got {quote(k)}"
-                )
-        if not isinstance(self.torque, bool):
-            raise FlatswarmError(
-                f"scenario field 'torque' must be true or false, got {quote(self.torque)}"
-            )
-        self._check_time()
-        if self.altitudes is not None:
-            if not isinstance(self.altitudes, (tuple, list)):
-                raise FlatswarmError(
-                    "scenario field 'altitudes' must be a list of numbers, "
-                    f"got {quote(self.altitudes)}"
-                )
-            if len(self.altitudes) != n:
-                raise FlatswarmError(
-                    f"scenario field 'altitudes' needs {quote(n)} values (one per vehicle), "
-                    f"got {len(self.altitudes)}"
-                )
-            alts = tuple(_number("altitudes", a) for a in self.altitudes)
-            object.__setattr__(self, "altitudes", alts)
-        if not isinstance(self.ordering, str) or self.ordering not in ORDERINGS:
-            raise FlatswarmError(
-                f"scenario field 'ordering' must be one of {', '.join(ORDERINGS)}, "
-                f"got {quote(self.ordering)}"
-            )
-        self._check_climbs()
-        self._check_size()  # before anything of size N is built
-        self._check_altitudes()
-
-    def _fill_vehicle(self) -> CrossingVehicle:
-        """The ``system``'s vehicle; its defaults filled in, the fields it does not read refused
-        unless at their defaults."""
-        vehicle = VEHICLES.get(self.system) if isinstance(self.system, str) else None
-        if vehicle is None:
-            raise FlatswarmError(
-                f"scenario field 'system' must be one of {', '.join(VEHICLES)}, "
-                f"got {quote(self.system)}"
-            )
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in vehicle.defaults:
-                if value is None:
-                    object.__setattr__(self, f.name, vehicle.defaults[f.name])
-            elif f.name in VEHICLE_FIELDS - vehicle.own and not _is_default(value, f.default):
-                raise FlatswarmError(
-                    f"scenario field '{f.name}' is not available with system "
-                    f"{quote(vehicle.name)} (got {quote(value)})"
-                )
-        return vehicle
+        check_scenario(self)  # fills the vehicle's defaults, then checks every field
 
     @property
     def vehicle(self) -> CrossingVehicle:
         """The vehicle model of ``system`` (its bundle)."""
         return VEHICLES[self.system]
-
-    def _check_climbs(self) -> None:
-        cl = self.climbs
-        if not isinstance(cl, (tuple, list)) or len(cl) > MAX_CLIMBS:
-            raise FlatswarmError(
-                f"scenario field 'climbs' must be a list of at most {MAX_CLIMBS} "
-                f"[vehicle, rise, t_start, t_end], got {quote(cl)}"
-            )
-        out = []
-        for c, item in enumerate(cl):
-            if not isinstance(item, (tuple, list)) or len(item) != 4:
-                raise FlatswarmError(
-                    f"scenario field 'climbs' entry {c} must be [vehicle, rise, t_start, t_end], "
-                    f"got {quote(item)}"
-                )
-            i, rise, t0, t1 = item
-            if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < self.vehicles:
-                raise FlatswarmError(
-                    f"scenario field 'climbs' entry {c}: vehicle must be an index in "
-                    f"0..{self.vehicles - 1}, got {quote(i)}"
-                )
-            rise, t0, t1 = (_number("altitudes", v) for v in (rise, t0, t1))
-            if not 0.0 <= t0 < t1 <= self.duration:
-                raise FlatswarmError(
-                    f"scenario field 'climbs' entry {c}: need 0 <= t_start < t_end <= duration "
-                    f"= {self.duration:g} s, got t_start = {t0:g}, t_end = {t1:g}"
-                )
-            out.append((i, rise, t0, t1))
-        object.__setattr__(self, "climbs", tuple(out))
-
-    def _check_time(self) -> None:
-        T, dt = self.duration, self.dt
-        if dt > T:
-            raise FlatswarmError(
-                f"scenario field 'dt' ({quote(dt)}) exceeds 'duration' ({quote(T)})"
-            )
-        steps, most = self.steps, self.vehicle.max_steps
-        if steps > most:
-            raise FlatswarmError(
-                f"scenario fields 'duration' ({quote(T)}) and 'dt' ({quote(dt)}) give "
-                f"{_count(steps)} steps, more than the limit of {most} "
-                f"(estimate: {self.estimate()})"
-            )
-        if abs(steps * dt - T) > DIVIDE_RTOL * T:
-            raise FlatswarmError(
-                f"scenario field 'dt' ({quote(dt)}) must divide 'duration' ({quote(T)}) into whole "
-                f"steps (duration/dt = {T / dt:.10g})"
-            )
-        if self.speed * T > MAX_TRAVEL:
-            raise FlatswarmError(
-                f"scenario fields 'speed' ({quote(self.speed)}) and 'duration' ({quote(T)}): "
-                f"speed·duration = {self.speed * T:.3g} m exceeds {MAX_TRAVEL:g} m"
-            )
-        if self.measurement == "sensor" and self.observer_bandwidth * dt > 1.0:
-            raise FlatswarmError(
-                f"scenario field 'observer_bandwidth' ({quote(self.observer_bandwidth)}) must be "
-                f"<= 1/dt = {1 / dt:.6g} with measurement = 'sensor' (explicit-Euler observer)"
-            )
-        bw = self.disturbance_observer
-        if bw is not None and bw * dt > 1.0:
-            raise FlatswarmError(
-                f"scenario field 'disturbance_observer' ({quote(bw)}) must be <= 1/dt = "
-                f"{1 / dt:.6g} (the sampled observer needs bandwidth·dt <= 1)"
-            )
-
-    def _check_size(self) -> None:
-        most = self.vehicle.all_pairs_max
-        if most is not None and self.reach() is None and self.vehicles > most:
-            raise FlatswarmError(
-                f"scenario field 'plant_reach' = \"all\" sums the {self.vehicle.label}' downwash "
-                f"over all N² pairs, at most {most} vehicles (got {self.vehicles}); give a reach "
-                f'{self.vehicle.reach_names} or "auto"'
-            )
-        est = self.estimate()
-        if est.memory_bytes > MEMORY_BUDGET:
-            raise FlatswarmError(
-                f"scenario field 'vehicles' ({quote(self.vehicles)}) over {est.steps} steps needs "
-                f"about {_gib(est.memory_bytes)}, more than the budget of {_gib(MEMORY_BUDGET)} "
-                f"(estimate: {est}); use fewer 'vehicles' or fewer steps ('duration', 'dt')"
-            )
-
-    def _check_altitudes(self) -> None:
-        C = min(self.columns, self.vehicles)  # a single vehicle has no neighbour in its layer
-        if C > 1 and self.altitudes is None:
-            if self.stagger * (C - 1) >= self.spacing:
-                raise FlatswarmError(
-                    f"scenario fields 'stagger' ({quote(self.stagger)}) and 'spacing' "
-                    f"({quote(self.spacing)}): the columns of a layer span stagger·(C−1) = "
-                    f"{self.stagger * (C - 1):.6g} m, which must stay below the layer spacing"
-                )
-            if self.column_spacing <= 0.3:
-                raise FlatswarmError(
-                    f"scenario field 'column_spacing' ({quote(self.column_spacing)}) must exceed "
-                    "a vehicle's footprint (0.3 m) with several columns: vehicles of one layer "
-                    "would meet"
-                )
-            return
-        alts = self.altitude_list()
-        field = "altitudes" if self.altitudes is not None else "spacing"
-        for i in range(1, len(alts)):
-            if alts[i] == alts[i - 1]:
-                raise FlatswarmError(
-                    f"scenario field '{field}': vehicles {i - 1} and {i} fly at the same altitude "
-                    f"{alts[i]:g} m; downwash F_D is singular there (δy → 0)"
-                )
-            if alts[i] > alts[i - 1] and self.ordering == "index":
-                raise FlatswarmError(
-                    f"scenario field '{field}': vehicle {i} is above vehicle {i - 1}; index order "
-                    "must be the altitude order (highest first) for the lower-triangular coupling "
-                    "(or ordering = 'altitude')"
-                )
 
     @property
     def layers(self) -> int:
@@ -426,7 +187,7 @@ class Scenario:
     @property
     def steps(self) -> int:
         """T/τ, a whole number by construction (rounded against floating point)."""
-        return max(1, round(min(self.duration / self.dt, 1e30)))
+        return _size.steps(self)
 
     def estimate(self) -> Estimate:
         """Rough cost of simulating this scenario: steps, memory [bytes] and time [s].
@@ -439,19 +200,7 @@ class Scenario:
         all pairs, an order of magnitude from the CPU benchmarks only (compilation not
         included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
         """
-        from ..simulation._simulator import SERIES_AUTO_BYTES
-
-        try:
-            n = float(self.vehicles)
-        except OverflowError:
-            n = math.inf
-        k = self.steps
-        pairs = n * n if self.reach() is None else 0.0
-        series = k * 15 * 8 * n
-        pair_bytes = self.vehicle.pair_bytes
-        memory = 4096 * n + pair_bytes * pairs + (series if series <= SERIES_AUTO_BYTES else 0)
-        seconds = k * (3e-6 * n + 1e-8 * pairs)
-        return Estimate(steps=k, memory_bytes=memory, seconds=seconds)
+        return _size.estimate(self)
 
     def with_(self, **changes: Any) -> Scenario:
         """A validated copy with some fields changed."""
@@ -482,117 +231,4 @@ class Scenario:
 
         The file must be a regular file of at most ``MAX_SCENARIO_BYTES``, UTF-8 TOML.
         """
-        name, data = _read_toml(path)
-        if "scenario" in data:
-            table = data["scenario"]
-            if not isinstance(table, dict):
-                raise FlatswarmError(
-                    f"scenario file {name}: 'scenario' must be a table, got {quote(table)}"
-                )
-            others = [k for k in data if k != "scenario"]
-            twice = [k for k in others if k in table]
-            if twice:
-                raise FlatswarmError(
-                    f"scenario file {name}: key {quote(twice[0])} is given twice, in the "
-                    "[scenario] table and at the top level"
-                )
-            if others:
-                raise FlatswarmError(
-                    f"scenario file {name}: top-level key {quote(others[0])} beside a [scenario] "
-                    "table; give all fields in the table or all at the top level"
-                )
-            data = dict(table)
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in {*data, *overrides} - known)
-        if unknown:
-            shown = ", ".join(
-                _key(k) + (f" (now '{RENAMED[k]}')" if k in RENAMED else "") for k in unknown[:5]
-            )
-            more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
-            raise FlatswarmError(
-                f"scenario file {name}: unknown field(s) {shown}{more}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        for key in ("cutoff", "altitudes", "plant_reach", "climbs"):
-            if key in data and isinstance(data[key], list):
-                data[key] = tuple(data[key])
-        data.update(overrides)
-        return cls(**data)
-
-
-def _is_default(value: Any, default: Any) -> bool:
-    """True if ``value`` is the field's default (a list as the tuple it stands for)."""
-    if isinstance(value, list):
-        value = tuple(value)
-    try:
-        # False == 0: only a bool stands for a bool's default, only a number for a number's
-        return bool(value == default) and isinstance(value, bool) == isinstance(default, bool)
-    except Exception:  # an array, say: not a default
-        return False
-
-
-def _key(k: str) -> str:
-    """A TOML key for a message: bare if it is a short identifier, else quoted and escaped."""
-    return k if k.isidentifier() and len(k) <= 40 else quote(k, 40)
-
-
-def _read_toml(path: str | Path) -> tuple[str, dict[str, Any]]:
-    """(quoted name, parsed table) of a scenario file; refuses anything but a small regular file
-    before reading it, and turns every parser failure into a :class:`FlatswarmError`."""
-    if not isinstance(path, (str, os.PathLike)):
-        raise FlatswarmError(f"scenario file must be a path, got {quote(path)}")
-    if os.fspath(path) in ("", b""):
-        raise FlatswarmError("scenario file path is empty")
-    p = Path(path)
-    name = quote(str(p))
-    try:
-        st = os.stat(p)
-    except FileNotFoundError:
-        raise FlatswarmError(f"scenario file {name} does not exist") from None
-    except (OSError, ValueError) as exc:
-        raise FlatswarmError(f"scenario file {name} cannot be read: {_os_reason(exc)}") from None
-    _check_regular(name, st)
-    try:
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
-        with os.fdopen(fd, "rb") as fh:
-            _check_regular(name, os.fstat(fh.fileno()))  # the file may have changed since stat
-            raw = fh.read(MAX_SCENARIO_BYTES + 1)
-    except (OSError, ValueError) as exc:
-        raise FlatswarmError(f"scenario file {name} cannot be read: {_os_reason(exc)}") from None
-    if len(raw) > MAX_SCENARIO_BYTES:
-        raise FlatswarmError(f"scenario file {name} is larger than {MAX_SCENARIO_BYTES} bytes")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise FlatswarmError(
-            f"scenario file {name} is not UTF-8 text (byte {exc.start}: {clip(exc.reason, 60)})"
-        ) from None
-    try:
-        data = tomllib.loads(text)
-    except (RecursionError, MemoryError):
-        raise FlatswarmError(
-            f"scenario file {name} is not valid TOML: nested too deeply or too large to parse"
-        ) from None
-    except ValueError as exc:  # tomllib.TOMLDecodeError, or an integer too long for int()
-        raise FlatswarmError(f"scenario file {name} is not valid TOML: {clip(str(exc))}") from None
-    return name, data
-
-
-def _check_regular(name: str, st: os.stat_result) -> None:
-    if stat.S_ISDIR(st.st_mode):
-        raise FlatswarmError(f"scenario file {name} is a directory, not a file")
-    if not stat.S_ISREG(st.st_mode):
-        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or special file"
-        raise FlatswarmError(f"scenario file {name} is {kind}, not a regular file")
-    if st.st_size > MAX_SCENARIO_BYTES:
-        raise FlatswarmError(
-            f"scenario file {name} has {st.st_size} bytes, more than the limit of "
-            f"{MAX_SCENARIO_BYTES} (1 MiB)"
-        )
-
-
-def _os_reason(exc: BaseException) -> str:
-    """The reason of an OS error without the file name (the caller quotes it, capped)."""
-    if isinstance(exc, OSError) and exc.strerror:
-        return clip(exc.strerror, 120)
-    return clip(str(exc) or type(exc).__name__, 120)
+        return scenario_from_toml(cls, path, **overrides)
