@@ -59,6 +59,7 @@ def _keys(seed: int, axis: str, points: int, seeds: int) -> Array:
     return jnp.stack([jax.random.split(k, seeds) for k in per_point])
 
 
+# -- a Setup ---------------------------------------------------------------------------------
 #: Relative half-width of the draws of a parameter named in no ``MISMATCH_RANGE`` entry (a
 #: Setup whose parameters have none of those names gets every float leaf perturbed by it).
 MISMATCH_OTHER = 0.10
