@@ -156,7 +156,7 @@ def test_fly_bad_input_exits_two_with_one_line(
 
 
 def test_memory_is_checked_before_anything_starts() -> None:
-    from flatswarm.runtime._program import check_memory
+    from flatswarm.runtime._checks import check_memory
 
     check_memory(16, 500, available=24 * 2**30)
     need = r"256 vehicle processes for 500 ticks need about 110.5 GiB \(440 MiB each\)"

@@ -8,10 +8,12 @@ functions (:class:`Program`). The runtime imports the core only: neither ``exper
 ``systems``.
 """
 
+from ._checks import MAX_VEHICLES, check_setup
 from ._launcher import fly, vehicle_command
+from ._membership import member_capacity
 from ._messages import Kind, Layouts, Rejected, decode, encode, run_hash
 from ._options import FlightOptions, parse_kill
-from ._program import MAX_VEHICLES, Program, check_setup, member_capacity
+from ._program import Program
 from ._result import FlightError, FlightResult
 from ._transport import ROUTER_ABOVE, key, run_router
 from ._vehicle import run_vehicle

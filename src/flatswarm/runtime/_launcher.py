@@ -25,9 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from ..simulation._setup import Setup
+from ._checks import check_setup
 from ._loop import wait_roster
 from ._options import FlightOptions, default_cache_dir
-from ._program import check_setup
 from ._result import FlightResult
 from ._transport import connect_to
 from ._world import WorldHooks, _World, run_world

@@ -13,11 +13,13 @@ persistent cache):
 
 The world calls :meth:`Program.world_tick`: the simulator's own plant step and checks
 (:func:`flatswarm.simulation._plant.plant_step`), so ``fly`` and ``simulate`` integrate one plant.
+
+What a flight must satisfy before it starts is in ``_checks.py``; the member sets the world
+publishes and their capacity K are in ``_membership.py``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,97 +27,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FlatswarmError
 from ..control import AgentView, FlatnessController
 from ..control._measurement import AccelerometerObserver, Observation, ObserverState
-from ..model import _sums
 from ..model._flatmap import build_flat_outputs
 from ..model._graph import one_hop
 from ..model._network import Network
 from ..simulation._plant import plant_checks, plant_step
 from ..simulation._setup import Setup
+from ._checks import check_setup
+from ._membership import member_sets
 from ._messages import Layouts
-
-#: Reference instants at which the member capacity K is sized.
-SIZING_SAMPLES = 64
-#: Most vehicles one world flies (the exact model's member sets cost it O(N³) per tick).
-MAX_VEHICLES = 4096
-
-
-#: Resident memory of one vehicle process (JAX, Zenoh and the compiled per-agent functions),
-#: measured at 400–440 MiB peak in flight (N = 16 and 32); the launcher adds about 450 MiB.
-VEHICLE_BYTES = 440 * 2**20
-LAUNCHER_BYTES = 512 * 2**20
-
-
-def available_memory() -> int | None:
-    """MemAvailable of /proc/meminfo [bytes], or None where there is none."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def kept_per_vehicle_tick(r: int, m: int) -> int:
-    """Bytes per vehicle-tick that a flight keeps: the world's state (r·m), input (m) and error
-    (1) as float64, and each vehicle's timings (three Python floats)."""
-    return 8 * (r * m + m + 1) + 3 * 32
-
-
-def check_memory(
-    n: int, steps: int = 0, available: int | None = None, r: int = 4, m: int = 2,
-    local: int | None = None,
-) -> None:  # fmt: skip
-    """Raise before anything starts if ``local`` vehicle processes (default n) and what a
-    flight of n vehicles and ``steps`` ticks keeps would not fit in memory."""
-    avail = available_memory() if available is None else available
-    procs = n if local is None else local
-    need = procs * VEHICLE_BYTES + LAUNCHER_BYTES + n * steps * kept_per_vehicle_tick(r, m)
-    if avail is not None and need > 0.8 * avail:
-        raise FlatswarmError(
-            f"setup field 'vehicles': {procs} vehicle processes for {steps} ticks need about "
-            f"{need / 2**30:.1f} GiB ({VEHICLE_BYTES // 2**20} MiB each), but "
-            f"{avail / 2**30:.1f} GiB is available; fly fewer vehicles or ticks on this host, or "
-            "use simulate"
-        )
-
-
-def check_setup(setup: Setup) -> None:
-    """Raise unless a flight can run ``setup``: a Setup from a factory (each process rebuilds
-    it), a :class:`FlatnessController` whose model is pairwise or uncoupled (a vehicle sums its
-    own neighbours' effects), and at most ``MAX_VEHICLES`` vehicles."""
-    if not isinstance(setup, Setup):
-        raise FlatswarmError(
-            f"fly needs a flatswarm Setup (fs.load_setup('file.py:NAME') or a scenario's "
-            f"Setup), got {type(setup).__name__}"
-        )
-    if setup.source is None:
-        raise FlatswarmError(
-            "fly needs a Setup made by a factory, so that every vehicle's process can rebuild "
-            "it: write a function that returns the Setup and load it with "
-            "fs.load_setup('file.py:NAME') (or --setup file.py:NAME)"
-        )
-    ctl = setup.controller
-    if not isinstance(ctl, FlatnessController):
-        raise FlatswarmError(
-            f"fly runs Algorithm 1 per vehicle: the Setup's controller must be a "
-            f"FlatnessController, got {type(ctl).__name__}"
-        )
-    cpl = ctl.model.coupling
-    if cpl is not None and not cpl.is_pairwise:
-        raise FlatswarmError(
-            f"fly: the controller's model '{cpl.name}' is a dense coupling; a vehicle needs a "
-            "pairwise one (Coupling(pair=...)) to sum the effects of its own neighbours"
-        )
-    if setup.n > MAX_VEHICLES:
-        raise FlatswarmError(
-            f"setup field 'vehicles': one world flies at most {MAX_VEHICLES} vehicles, got "
-            f"{setup.n}; use simulate for larger swarms"
-        )
 
 
 @dataclass(frozen=True)
@@ -297,29 +218,7 @@ class Program:
         return sensors(X, self.plant.params, None)
 
     def _members(self, X: Any, alive: Any) -> tuple[Any, Any]:
-        K = self.K
-        ids, mask = self.ctl.members(X)
-        cpl = self.ctl.model.coupling
-        if cpl is not None and cpl.is_pairwise and not self._one_hop:
-            # members() gives a lower-triangular model everyone (a superset); a vehicle needs
-            # only its ancestors (Corollary 1): the transitive closure of G(X)'s in-edges.
-            n = X.shape[0]
-            struct = _sums.structure_of(cpl, X, None)
-            edges = _sums.edges(cpl, X, struct, self.ctl.model.params) & alive[struct.idx]
-            rows = jnp.arange(n)[:, None]
-            A = jnp.zeros((n, n), bool).at[rows, struct.idx].max(edges)
-            for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
-                A = A | ((A.astype(jnp.float32) @ A.astype(jnp.float32)) > 0)
-            mask = jnp.concatenate([jnp.ones((n, 1), bool), A[rows, struct.idx]], axis=1)
-        mask = mask & alive[ids]
-        order = jnp.argsort(~mask, axis=1, stable=True)
-        ids = jnp.take_along_axis(ids, order, 1)
-        keep = jnp.take_along_axis(mask, order, 1)
-        pad = max(K - ids.shape[1], 0)
-        ids = jnp.pad(ids, ((0, 0), (0, pad)), mode="edge")[:, :K]
-        keep = jnp.pad(keep, ((0, 0), (0, pad)))[:, :K]
-        ids = jnp.where(keep, ids, jnp.arange(ids.shape[0])[:, None])
-        return ids.astype(jnp.int32), jnp.sum(mask, axis=1).astype(jnp.int32)
+        return member_sets(self.ctl, self._one_hop, self.K, X, alive)
 
     def world_view(self, X: Any, alive: Any) -> dict[str, np.ndarray]:
         """What the world publishes at X: members (N, K) (itself first, padding = itself),
@@ -373,25 +272,3 @@ class Program:
         return f"{sub.name} i={i} left its region at t = {t:g} s: " + (
             sub.region_help or "region is False there"
         )
-
-
-def member_capacity(setup: Setup, capacity: int | None = None) -> int:
-    """K: the most members (itself included) along the reference, with a margin, at most N;
-    ``capacity + 1`` when a capacity (neighbours, itself excluded) is given."""
-    n = setup.n
-    if capacity is not None:
-        return min(n, capacity + 1)
-    ctl = setup.controller
-    if not isinstance(ctl, FlatnessController) or ctl.model.coupling is None:
-        return 1
-    prog = Program(setup, n)  # K = N: nothing is cut while counting
-    plant = setup.plant
-
-    def count(t: Any) -> Any:
-        Z, V = setup.reference(t)
-        X = plant.pure_flat_to_state(Z, V)[0]
-        return jnp.max(prog._members(X, jnp.ones(n, bool))[1])
-
-    ts = jnp.linspace(0.0, setup.t1, SIZING_SAMPLES)
-    most = int(jnp.max(jax.jit(jax.vmap(count))(ts)))
-    return min(n, math.ceil(1.15 * most) + 1)

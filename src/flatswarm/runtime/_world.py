@@ -32,9 +32,11 @@ import numpy as np
 from .._errors import FlatswarmError
 from ..simulation._setup import Setup
 from . import _messages as msg
+from ._checks import check_memory, check_setup
 from ._loop import Crew, Remote, fly_loop, wait_roster
+from ._membership import member_capacity
 from ._options import SHUTDOWN_GRACE_S, FlightOptions
-from ._program import Program, check_memory, check_setup, member_capacity
+from ._program import Program
 from ._result import FlightError, FlightResult, _version, summarize
 from ._stats import Counters
 from ._transport import (
