@@ -33,9 +33,9 @@ from flatswarm.runtime import (
     key,
     run_hash,
 )
+from flatswarm.runtime._exchange import lost
 from flatswarm.runtime._messages import WORLD
 from flatswarm.runtime._transport import free_endpoint
-from flatswarm.runtime._vehicle import lost
 
 LAY = Layouts(r=4, m=2, q=0, K=3)
 
