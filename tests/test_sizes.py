@@ -18,12 +18,7 @@ CLASS_LIMIT = 250
 #: Over the limit today, being split (issue 18): the most lines each may have until then.
 #: Modules by path under src/flatswarm, classes as "path::Class".
 ALLOWED: dict[str, int] = {
-    "baselines/nmpc.py": 538,
-    "baselines/nmpc.py::NMPC": 305,
     "control/_controller.py::FlatnessController": 360,
-    "runtime/_program.py::Program": 254,
-    "runtime/_vehicle.py": 697,
-    "runtime/_vehicle.py::Vehicle": 435,
     "simulation/_simulator.py": 403,
 }
 
