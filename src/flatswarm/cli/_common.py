@@ -205,12 +205,13 @@ def _output_folder(text: str, names: tuple[str, ...] = REPRODUCE_OUTPUTS) -> Pat
 
 
 def _reach(values: list[str]) -> str | tuple[float, float]:
-    """``--plant-reach``: all, auto, or two numbers R_x R_y."""
-    if len(values) == 1 and values[0] in ("all", "auto"):
+    """``--plant-reach``: all, auto, far, truncated, or two numbers R_x R_y."""
+    if len(values) == 1 and values[0] in ("all", "auto", "far", "truncated"):
         return values[0]
     if len(values) != 2:
         raise FlatswarmError(
-            f"argument --plant-reach: expected 'all', 'auto' or two numbers RX RY, got "
+            "argument --plant-reach: expected 'all', 'auto', 'far', 'truncated' or two numbers "
+            f"RX RY, got "
             f"{' '.join(_q(v) for v in values[:3])}"
         )
     try:

@@ -59,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--stagger", type=_finite,
                      help="altitude step between columns [m] (default 0.01)")  # fmt: skip
     sim.add_argument("--plant-reach", nargs="+", metavar="RX_RY",
-                     help="plant downwash range: all, auto (default) or RX RY [m]")  # fmt: skip
+                     help="plant downwash range: all, auto (default: all up to 256 vehicles, "
+                          "else far), far (near lists + particle-mesh far field), truncated, "
+                          "or RX RY [m]")  # fmt: skip
     sim.add_argument(
         "--capacity",
         type=int,

@@ -131,8 +131,10 @@ class Scenario:
             vehicle, each in [-1e4, 1e4].
         plant_reach: the plant's downwash range: "all" (every vehicle above, the paper's), a
             pair (R_x, R_y) [m] truncating it to |δx| < R_x, 0 < δy < R_y (at most
-            ``downwash_tail_bound`` neglected per pair), or "auto" (default): "all" for
-            N ≤ ``ALL_PAIRS_MAX``, else ``DEFAULT_REACH``. A truncated plant, and the
+            ``downwash_tail_bound`` neglected per pair), "truncated" (``DEFAULT_REACH``),
+            "far" (planar: the near field on lists within ``DEFAULT_REACH`` plus the rest on a
+            particle mesh, ``systems._farfield``), or "auto" (default): "all" for
+            N ≤ ``ALL_PAIRS_MAX``, else "far" (3D: "truncated"). A truncated plant, and the
             approximate model above ``ALL_PAIRS_MAX``, sum over neighbour lists.
         capacity: neighbour-list capacity K; None (default) sizes it from the reference and
             reruns with a larger one on overflow; an integer fixes it (overflow is an error).

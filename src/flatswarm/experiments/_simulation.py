@@ -32,9 +32,12 @@ from ..model._network import Network
 from ..neighbours import _allocate
 from ..neighbours._allocate import SIZING_SAMPLES, Sizes, allocate, sample_outputs
 from ..neighbours._cells import all_others
+from ..simulation._remainder import RemainderPlant
 from ..simulation._result import SimulationResult
 from ..simulation._simulator import Record, finish, rollout
 from ..simulation._simulator import simulate as run_simulation
+from ..systems._farfield import FAR_TAPER, FarFieldOptions, trim
+from ._reach import far_field_on, far_plant
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")
@@ -125,10 +128,14 @@ def _plant_coupling(sc: Scenario, caps: Capacities, role: str = "plant") -> Coup
     if reach is None:
         return downwash(sc, params, mode="exact", ordering=sc.ordering)
     cap = caps.plant if role == "plant" else caps.model
+    # Under a far field the plant's near part tapers wider (smooth remainder); the exact
+    # model keeps the truncated plant's coupling.
+    far = role == "plant" and far_field_on(sc.plant_reach, sc.vehicles, sc.vehicle)
     # The plant sums block by block over its padded rows, so it keeps no edge list.
     return downwash(
         sc, params, mode="exact", reach=reach, capacity=cap[0], cell_capacity=cap[1],
         edge_capacity=None if role == "plant" else cap[2], skin=caps.skin, ordering=sc.ordering,
+        **({"taper": FAR_TAPER} if far else {}),
     )  # fmt: skip
 
 
@@ -159,10 +166,18 @@ def _network(sc: Scenario, coupling: Coupling | None) -> Network:
     )  # fmt: skip
 
 
-def plant_network(sc: Scenario, caps: Capacities | None = None) -> Network:
+def plant_network(
+    sc: Scenario, caps: Capacities | None = None, far: FarFieldOptions | None = None
+) -> Network:
     """The true network: the scenario's vehicles under exact downwash (planar: drag torque if
-    ``torque``), summed over all pairs or, with a finite ``plant_reach``, over neighbour lists."""
-    return _network(sc, _plant_coupling(sc, caps or Capacities()))
+    ``torque``), summed over all pairs or, with a finite ``plant_reach``, over neighbour lists;
+    with a far field (``plant_reach`` "far", or "auto" above ``ALL_PAIRS_MAX``), a
+    :class:`RemainderPlant` that adds it on a mesh of options ``far`` (default
+    :class:`FarFieldOptions`) covering the formation's extent along the reference."""
+    cpl = _plant_coupling(sc, caps or Capacities())
+    if not far_field_on(sc.plant_reach, sc.vehicles, sc.vehicle):
+        return _network(sc, cpl)
+    return far_plant(sc, cpl, far)
 
 
 def model_coupling(
@@ -200,7 +215,12 @@ def initial_state(sc: Scenario, plant: Network | None = None) -> Array:
     """On the reference, attitude and thrust from the plant's exact flat map (NOTES.md item 7)."""
     net = plant if plant is not None else plant_network(sc)
     Z0, V0 = reference(sc)(jnp.asarray(0.0))
-    return net.pure_flat_to_state(Z0, V0)[0]
+    X0 = net.pure_flat_to_state(Z0, V0)[0]
+    if not isinstance(net, RemainderPlant):
+        return X0
+    # The flat map knows the near part only: trim the thrust for the far field too.
+    zero = jnp.zeros((net.n, net.m))
+    return trim(X0, Z0[:, 2], lambda X: net.pure_vector_field(X, zero), net.params["mass"])
 
 
 def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array], Array]]:
@@ -216,9 +236,12 @@ def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array],
     # a fresh list per call (channels are off there by default).
     everyone = all_others(plant.n) if plant.n <= ALL_PAIRS_MAX else None
 
+    rem = plant.remainder if isinstance(plant, RemainderPlant) else None
+
     def downwash(X: Array, U: Array) -> Array:
         # All pairs (the reach is inside pair): a list here would go unchecked for overflow.
-        return cpl.eval(X, P, everyone)[:, 1, up] * P["mass"]
+        near = cpl.eval(X, P, everyone)[:, 1, up] * P["mass"]
+        return near if rem is None else near + rem(X, P)[:, 1, up] * P["mass"]
 
     return {"thrust": thrust, "downwash": downwash}
 
@@ -349,6 +372,7 @@ def simulate(
     record: Record | bool | None = None,
     channels_on: bool | None = None,
     shard: bool | None = None,
+    far: FarFieldOptions | None = None,
 ) -> CrossingResult:
     """Run one closed loop of ``sc``. Deterministic: no randomness enters.
 
@@ -361,11 +385,12 @@ def simulate(
         channels_on: record thrust and downwash (default: only when N ≤ ``ALL_PAIRS_MAX``; the
             downwash channel costs one more coupling evaluation per step).
         shard: as :func:`flatswarm.simulate` (default: over all devices when there are several).
+        far: the far field's mesh options, where the plant has one (:func:`plant_network`).
     """
     with_channels = sc.vehicles <= ALL_PAIRS_MAX if channels_on is None else channels_on
 
     def run(caps: Capacities) -> SimulationResult:
-        plant = plant_network(sc, caps)
+        plant = plant_network(sc, caps, far)
         return run_simulation(
             plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
             t1=sc.steps * sc.dt, dt=sc.dt,

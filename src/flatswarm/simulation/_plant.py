@@ -14,6 +14,7 @@ from .._types import Array, JointInput, JointState
 from ..model import _sums
 from ..model._network import Network
 from ..neighbours._cells import Neighbours
+from ._remainder import RemainderPlant
 
 Field = Callable[[JointState, JointInput], JointState]
 
@@ -53,25 +54,34 @@ def plant_step(plant: Network, dt: float, stages: bool = False) -> PlantStep:
     searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
     coupling vanishes and their state is frozen), as when a vehicle dies in flight.
     ``stages=True``: ``(X, points)``, with the step's intermediate points (:func:`rk4_stages`).
+    A :class:`RemainderPlant` adds its remainder, held over the step or at every stage.
     """
     integrate: Callable[..., Any] = rk4_stages if stages else rk4_step
     _, _, field_p = plant.maps()
     P, cpl = plant.params, plant.coupling
     fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
+    rem = plant.remainder if isinstance(plant, RemainderPlant) else None
+    hold = isinstance(plant, RemainderPlant) and plant.hold
+
+    def plus(v: Array, Y: Array, held: Array | None, alive: Array | None) -> Array:
+        if rem is None:  # nothing added: a plain plant's arithmetic stays bit for bit
+            return v
+        return v + (held if held is not None else rem(Y, P, alive))
 
     def step(
         X: JointState, U: JointInput, nb: Neighbours | None = None, alive: Array | None = None
     ) -> Any:
+        held = rem(X, P, alive) if rem is not None and hold else None
         if alive is not None:
             assert not stages
-            Xn = rk4_step(lambda Y, W: field_p(Y, W, P, alive, nb), X, U, dt)
+            Xn = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
             return jnp.where(alive[:, None, None], Xn, X)
 
         def field(Y: Array, W: Array) -> Array:
             if nb is None or cpl is None:
-                return field_p(Y, W, P, None, nb)
+                return plus(field_p(Y, W, P, None, nb), Y, held, None)
             # Not under jet: the coupling may be summed block by block (cache-sized).
-            return fbar(Y, W, P) + _sums.blocked_delta(cpl, Y, nb, P)
+            return plus(fbar(Y, W, P) + _sums.blocked_delta(cpl, Y, nb, P), Y, held, None)
 
         return integrate(field, X, U, dt)
 

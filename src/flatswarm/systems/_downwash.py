@@ -194,6 +194,7 @@ def downwash_coupling(
     skin: float = 0.2,
     edge_capacity: int | None = None,
     ordering: Literal["index", "altitude"] = "index",
+    taper: tuple[float, float] = (TAPER, TAPER),
 ) -> Coupling:
     """Downwash as a pairwise :class:`Coupling` on planar quadrotors (x_1 = p, x_3 = (T, θ)).
 
@@ -222,6 +223,9 @@ def downwash_coupling(
             re-derived from the state at every evaluation, highest first, so vehicles may
             overtake in altitude; edges point only from above, so the graph is acyclic at every
             state away from equal altitude, which ``pair_domain`` flags).
+        taper: (W_x, W_y) [m], the widths of the reach's two tapers (default ``TAPER`` each); the
+            far field's near part tapers wider, so that its remainder is smooth on a mesh
+            (``_farfield``).
 
     Only vehicles that interact need an order: the exact model's top-down recursion needs a
     vehicle j that acts on i (inside the cone |δx| < L/2 + κ·δy where the force exceeds
@@ -237,8 +241,9 @@ def downwash_coupling(
         raise FlatswarmError(f"downwash ordering must be 'index' or 'altitude', got {ordering!r}")
     # Left as given (float or traced array) so a sweep can vmap over the cut-off.
     cx, cy = cutoff[0], cutoff[1]
+    wx, wy = (float(v) for v in taper)
     if reach is not None:
-        rx, ry = reach_pair(reach, (TAPER + p.L / 2, TAPER))
+        rx, ry = reach_pair(reach, (wx + p.L / 2, wy))
     g = p.gravity
     kappa = math.sqrt(math.log(1.0 / ORDER_NEGLIGIBLE) / (2.0 * p.C2))
 
@@ -258,8 +263,8 @@ def downwash_coupling(
         safe = jnp.where(act, d, jnp.array([0.0, 1.0]))
         T = pj["mass"] * g if approx else xj[2, 0]
         if reach is not None:
-            w = taper_step((jnp.abs(d[0]) - (rx - TAPER)) / TAPER)
-            T = T * w * taper_step((d[1] - (ry - TAPER)) / TAPER)
+            w = taper_step((jnp.abs(d[0]) - (rx - wx)) / wx)
+            T = T * w * taper_step((d[1] - (ry - wy)) / wy)
         F = jnp.where(act, downwash_force(safe, T, p, pj["L"], pi["L"]), 0.0)
         zero = jnp.zeros(2)
         rows = [zero, jnp.stack([jnp.zeros_like(F), F / pi["mass"]]), zero]

@@ -1,0 +1,272 @@
+"""The planar downwash's far field: a particle-mesh sum of what the near field's reach drops.
+
+F_D(δ, T) depends on the separation δ = p^top − p^bottom only and is linear in the upper
+vehicle's thrust, so the all-pairs sum splits, as in particle-particle particle-mesh (P3M), into
+
+    F_D(δ, T) = F_D(δ, T)·w(δ)  +  F_D(δ, T)·(1 − w(δ)),
+
+w the truncated plant's taper (1 near, 0 beyond the reach (R_x, R_y)). The near part is summed
+exactly on the neighbour lists (``downwash_coupling(reach=..., taper=...)``); the far part, zero
+wherever F_D is singular (δy → 0, which w covers), is a convolution: the thrusts are spread on a
+grid, convolved by FFT with the far kernel sampled on a zero-padded grid (no periodic wrap) and
+interpolated back, at O(N + M log M) for M cells.
+
+The truncated plant's own taper (0.5 m) is too sharp for a mesh coarser than about 0.1 m, so the
+far field's near part keeps the reach but tapers over ``FAR_TAPER`` = (1.5, 2.0) m: then the far
+kernel is smooth at 0.25 m cells, and cubic interpolation reaches 5e-4 of the largest force at
+N = 4096 (docs/swarm_scale.md, "The far field").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import FlatswarmError
+from .._types import Array
+from ._downwash import force_formula, reach_pair, taper_step
+from ._quadrotor import QuadrotorParams
+
+#: Taper widths (W_x, W_y) [m] of the near part under a far field (see module).
+FAR_TAPER = (1.5, 2.0)
+
+
+@dataclass(frozen=True)
+class FarFieldOptions:
+    """How the far field's mesh is laid out.
+
+    Attributes:
+        cell: (h_x, h_y) [m], the mesh spacing; the error grows like h² (0.25 m: 5e-4 of the
+            largest force at N = 4096).
+        order: points per axis of the spreading and interpolation stencil: 2 (cloud-in-cell,
+            bilinear) or 4 (cubic Lagrange, the default: 5x more accurate at 0.25 m).
+        hold: evaluate the far field once per step, at its start, and hold it over the RK4
+            stages (default; 4x cheaper, and it moves by about v·τ over a kernel that varies
+            on metres), or at every stage.
+        margin: room [m] on each side of the run's extent along the reference, for the
+            vehicles' deviation from it; a vehicle beyond the mesh gets a NaN far field, which the
+            simulator reports as non-finite.
+        max_cells: most cells of the mesh (before zero-padding), a memory guard.
+    """
+
+    cell: tuple[float, float] = (0.25, 0.25)
+    order: int = 4
+    hold: bool = True
+    margin: float = 4.0
+    max_cells: int = 2**23
+
+    def __post_init__(self) -> None:
+        try:
+            hx, hy = (float(v) for v in self.cell)
+        except (TypeError, ValueError):
+            raise FlatswarmError(
+                f"far field option 'cell' must be two numbers (h_x, h_y) [m], got {self.cell!r}"
+            ) from None
+        if not all(math.isfinite(h) and 0.01 <= h <= 10.0 for h in (hx, hy)):
+            raise FlatswarmError(
+                f"far field option 'cell' must be two numbers in [0.01, 10] m, got {self.cell!r}"
+            )
+        object.__setattr__(self, "cell", (hx, hy))
+        if isinstance(self.order, bool) or self.order not in (2, 4):
+            raise FlatswarmError(f"far field option 'order' must be 2 or 4, got {self.order!r}")
+        if not isinstance(self.hold, bool):
+            raise FlatswarmError(
+                f"far field option 'hold' must be true or false, got {self.hold!r}"
+            )
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1e4:
+            raise FlatswarmError(f"far field option 'margin' must be in [0, 1e4] m, got {m!r}")
+        c = self.max_cells
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 16:
+            raise FlatswarmError(
+                f"far field option 'max_cells' must be an integer >= 16, got {c!r}"
+            )
+
+
+def far_kernel(d: Array, p: QuadrotorParams, reach: tuple[float, float], taper: Any) -> Array:
+    """F_D(δ, 1)·(1 − w(δ)) [N per N of thrust], δ = d (..., 2): the far part of one pair, zero
+    below the upper vehicle (δy ≤ 0) and inside the near part."""
+    rx, ry = reach
+    wx, wy = taper
+    dx, dy = d[..., 0], d[..., 1]
+    on = dy > 0
+    safe = jnp.where(on, dy, 1.0)  # no inf in the discarded branch
+    w = taper_step((jnp.abs(dx) - (rx - wx)) / wx) * taper_step((safe - (ry - wy)) / wy)
+    return jnp.where(on, force_formula(dx, safe, 1.0, p.L, p.L, p.C2, p.C3) * (1.0 - w), 0.0)
+
+
+def _smooth(n: int) -> int:
+    """The least 2^a·3^b·5^c ≥ n: FFT sizes that pocketfft and cuFFT do fast."""
+    best = 1 << max(0, (n - 1).bit_length())
+    for a in (1, 3, 9, 27, 81, 243):
+        for b in (1, 5, 25, 125, 625):
+            k = a * b
+            while k < n:
+                k *= 2
+            best = min(best, k)
+    return best
+
+
+def _stencil(f: Array, order: int) -> list[tuple[int, Array]]:
+    """(offset, weight) of the stencil at fraction f ∈ [0, 1) of a cell: linear or cubic
+    Lagrange (exact for polynomials of degree order − 1)."""
+    if order == 2:
+        return [(0, 1.0 - f), (1, f)]
+    return [
+        (-1, -f * (f - 1.0) * (f - 2.0) / 6.0),
+        (0, (f + 1.0) * (f - 1.0) * (f - 2.0) / 2.0),
+        (1, -(f + 1.0) * f * (f - 2.0) / 2.0),
+        (2, (f + 1.0) * f * (f - 1.0) / 6.0),
+    ]
+
+
+@dataclass(frozen=True, eq=False)
+class FarField:
+    """The far field on a mesh of fixed cell and shape; its origin follows the formation's lower
+    corner at each evaluation. Build it with :func:`far_field`; call it inside jit.
+
+    Attributes:
+        params: the downwash constants; L is the receiver's size (per-vehicle L scales the
+            source by (L_j/L)², exact for the wind; the receiver's span is taken as L).
+        reach, taper: the near part's reach and taper widths [m].
+        options: the mesh's :class:`FarFieldOptions`.
+        shape: (M_x, M_y) cells; padded: the FFT's zero-padded shape (≥ 2M − 1 each).
+        kernel_hat: rfft2 of the far kernel on the padded grid.
+    """
+
+    params: QuadrotorParams
+    reach: tuple[float, float]
+    taper: tuple[float, float]
+    options: FarFieldOptions
+    shape: tuple[int, int]
+    padded: tuple[int, int]
+    kernel_hat: Array
+
+    def force(self, pos: Array, thrust: Array, L: Array | None = None) -> Array:
+        """(N,) far-field force [N] on each vehicle at positions (N, 2), thrusts (N,) and sizes
+        (N,) (default: ``params.L``); NaN for a vehicle outside the mesh."""
+        (hx, hy), (Mx, My), order = self.options.cell, self.shape, self.options.order
+        h = jnp.asarray([hx, hy])
+        w = thrust if L is None else thrust * (L / self.params.L) ** 2
+        lo = order // 2 - 1  # cells the stencil reaches below its own
+        # A non-finite vehicle must not move the mesh of the others (the simulator names it).
+        finite = jnp.all(jnp.isfinite(pos), axis=1, keepdims=True)
+        origin = jnp.min(jnp.where(finite, pos, jnp.inf), axis=0) - (lo + 0.5) * h
+        u = (pos - origin) / h
+        c = jnp.floor(u).astype(jnp.int32)
+        inside = jnp.all((c >= lo) & (c + order - lo - 1 < jnp.asarray([Mx, My])), axis=1)
+        inside = inside & finite[:, 0] & jnp.isfinite(w)
+        c = jnp.where(inside[:, None], c, lo)
+        f = u - jnp.floor(u)
+        sx, sy = _stencil(f[:, 0], order), _stencil(f[:, 1], order)
+        rho = jnp.zeros((Mx, My), pos.dtype)
+        for a, wa in sx:
+            for b, wb in sy:
+                rho = rho.at[c[:, 0] + a, c[:, 1] + b].add(jnp.where(inside, wa * wb * w, 0.0))
+        grid = jnp.fft.irfft2(jnp.fft.rfft2(rho, self.padded) * self.kernel_hat, self.padded)
+        grid = grid[:Mx, :My]
+        out = jnp.zeros(pos.shape[0], pos.dtype)
+        for a, wa in sx:
+            for b, wb in sy:
+                out = out + wa * wb * grid[c[:, 0] + a, c[:, 1] + b]
+        return jnp.where(inside, out, jnp.nan)
+
+    def __call__(self, X: Array, P: Any, alive: Array | None = None) -> Array:
+        """The far field's part of Δ(X), (N, r, m): F/m on the vertical velocity (order 2)."""
+        T = X[:, 2, 0] if alive is None else jnp.where(alive, X[:, 2, 0], 0.0)
+        F = self.force(X[:, 0], T, P["L"])
+        return jnp.zeros_like(X).at[:, 1, 1].set(F / P["mass"])
+
+
+def grid_shape(extent: tuple[float, float], options: FarFieldOptions) -> tuple[int, int]:
+    """(M_x, M_y): cells covering a formation of ``extent`` [m] plus the margin on each side
+    and the stencil, or a :class:`FlatswarmError` beyond ``max_cells``."""
+    shape = tuple(
+        math.ceil((e + 2.0 * options.margin) / h) + options.order + 1
+        for e, h in zip(extent, options.cell, strict=True)
+    )
+    Mx, My = shape
+    if Mx * My > options.max_cells:
+        raise FlatswarmError(
+            f"far field mesh of {Mx} x {My} cells (extent {extent[0]:.4g} x {extent[1]:.4g} m at "
+            f"cell {options.cell}) exceeds max_cells = {options.max_cells}: give a coarser "
+            "'cell' or a larger 'max_cells'"
+        )
+    return Mx, My
+
+
+def far_field(
+    params: QuadrotorParams,
+    reach: tuple[float, float],
+    extent: tuple[float, float],
+    options: FarFieldOptions | None = None,
+    taper: tuple[float, float] = FAR_TAPER,
+) -> FarField:
+    """The far field of the near part ``downwash_coupling(reach=reach, taper=taper)``, on a mesh
+    for formations up to ``extent`` (width, height) [m]; the kernel's FFT is computed here,
+    once."""
+    opt = options if options is not None else FarFieldOptions()
+    rx, ry = reach_pair(reach, (params.L / 2 + taper[0], taper[1]))
+    Mx, My = grid_shape(extent, opt)
+    padded = (_smooth(2 * Mx - 1), _smooth(2 * My - 1))
+    hx, hy = opt.cell
+    # The correlation Σ_c' G((c' − c)h) ρ[c'] as a circular convolution: G(−k h) at k mod S.
+    kx = np.fft.fftfreq(padded[0], 1.0 / padded[0]).astype(int)
+    ky = np.fft.fftfreq(padded[1], 1.0 / padded[1]).astype(int)
+    d = jnp.stack(jnp.meshgrid(-kx * hx, -ky * hy, indexing="ij"), axis=-1)
+    G = far_kernel(d, params, (rx, ry), taper)
+    G = jnp.where((np.abs(kx)[:, None] < Mx) & (np.abs(ky)[None, :] < My), G, 0.0)
+    tw = (float(taper[0]), float(taper[1]))
+    return FarField(params, (rx, ry), tw, opt, (Mx, My), padded, jnp.fft.rfft2(G))
+
+
+def direct_force(
+    pos: Array,
+    thrust: Array,
+    params: QuadrotorParams,
+    kernel: Any = None,
+    block: int = 256,
+) -> Array:
+    """(N,) Σ_j kernel(p_j − p_i)·T_j, by blocks of rows (float64; O(N²), for checks):
+    ``kernel`` defaults to the whole F_D(δ, 1) (zero for δy ≤ 0), the all-pairs plant's force."""
+    p = params
+    kern = kernel
+    if kern is None:
+
+        def kern(d: Array) -> Array:
+            on = d[..., 1] > 0
+            dy = jnp.where(on, d[..., 1], 1.0)
+            return jnp.where(on, force_formula(d[..., 0], dy, 1.0, p.L, p.L, p.C2, p.C3), 0.0)
+
+    pos = jnp.asarray(pos, jnp.float64)
+    T = jnp.asarray(thrust, jnp.float64)
+    N = pos.shape[0]
+    nblk = -(-N // block)
+    rows = jnp.pad(pos, ((0, nblk * block - N), (0, 0))).reshape(nblk, block, 2)
+
+    @jax.jit
+    def run(rows: Array) -> Array:
+        return jax.lax.map(lambda r: kern(pos[None] - r[:, None]) @ T, rows)
+
+    return run(rows).reshape(-1)[:N]
+
+
+def trim(X: Array, accel: Array, field: Any, mass: Array, iterations: int = 4) -> Array:
+    """X (N, 4, 2) of planar quadrotors with thrust and attitude (x_3) re-solved so that the
+    acceleration of ``field(X) -> (N, 4, 2)`` (the plant's, far field included) is ``accel``
+    (N, 2): the initial trim for the true downwash (NOTES.md item 7), which the near part's flat
+    map alone leaves off by the far field. A fixed point: the downwash on a vehicle moves by
+    about 1 % of the change in the thrusts above, so a few passes settle it to round-off."""
+    for _ in range(iterations):
+        T, th = X[:, 2, 0], X[:, 2, 1]
+        b3 = jnp.stack([-jnp.sin(th), jnp.cos(th)], axis=-1)
+        rest = field(X)[:, 1] - (T / mass)[:, None] * b3  # −g e2 + Δ(X)
+        f = accel - rest
+        X = X.at[:, 2, 0].set(mass * jnp.linalg.norm(f, axis=-1))
+        X = X.at[:, 2, 1].set(jnp.arctan2(-f[:, 0], f[:, 1]))
+    return X
