@@ -179,7 +179,7 @@ def test_column_formation_reference() -> None:
     with pytest.raises(fs.FlatswarmError, match="'stagger'"):
         Scenario(vehicles=4, columns=2, stagger=1.2)
     with pytest.raises(fs.FlatswarmError, match="'plant_reach'"):
-        Scenario(plant_reach="far")
+        Scenario(plant_reach="farther")
 
 
 def test_domain_is_physical_not_index_based() -> None:

@@ -157,9 +157,10 @@ class FarField:
         # A non-finite vehicle must not move the mesh of the others (the simulator names it).
         finite = jnp.all(jnp.isfinite(pos), axis=1, keepdims=True)
         origin = jnp.min(jnp.where(finite, pos, jnp.inf), axis=0) - (lo + 0.5) * h
-        u = (pos - origin) / h
+        u = (pos - origin[None]) / h[None]
         c = jnp.floor(u).astype(jnp.int32)
-        inside = jnp.all((c >= lo) & (c + order - lo - 1 < jnp.asarray([Mx, My])), axis=1)
+        top = jnp.asarray([[Mx, My]])
+        inside = jnp.all((c >= lo) & (c + order - lo - 1 < top), axis=1)
         inside = inside & finite[:, 0] & jnp.isfinite(w)
         c = jnp.where(inside[:, None], c, lo)
         f = u - jnp.floor(u)
@@ -256,7 +257,7 @@ def direct_force(
     return run(rows).reshape(-1)[:N]
 
 
-def trim(X: Array, accel: Array, field: Any, mass: Array, iterations: int = 4) -> Array:
+def trim(X: Array, accel: Array, field: Any, mass: Array, iterations: int = 6) -> Array:
     """X (N, 4, 2) of planar quadrotors with thrust and attitude (x_3) re-solved so that the
     acceleration of ``field(X) -> (N, 4, 2)`` (the plant's, far field included) is ``accel``
     (N, 2): the initial trim for the true downwash (NOTES.md item 7), which the near part's flat

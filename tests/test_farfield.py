@@ -1,0 +1,179 @@
+"""The downwash plant's far field (systems/_farfield.py): near lists plus a particle mesh equal
+the all-pairs sum; the closed loop under it equals the all-pairs plant's; its options and the
+``plant_reach`` words are checked; "truncated" is today's plant bit for bit."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flatswarm as fs
+from flatswarm.cli._common import _reach
+from flatswarm.experiments import Scenario, simulate
+from flatswarm.experiments import _simulation as sim
+from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach
+from flatswarm.simulation._remainder import RemainderPlant
+from flatswarm.systems import downwash_coupling, load_quadrotor_params
+from flatswarm.systems._farfield import (
+    FAR_TAPER,
+    FarFieldOptions,
+    direct_force,
+    far_field,
+    far_kernel,
+    grid_shape,
+)
+
+PARAMS = load_quadrotor_params()
+
+
+def scale_state(n: int, t: float) -> tuple[np.ndarray, dict[str, jnp.ndarray]]:
+    """The scale runs' formation (C = ceil(√N) columns, 2 m apart both ways) at time t of the
+    crossing, near hover, with thrusts varied by ±10 % so that the sum weights them."""
+    sc = Scenario(vehicles=n, columns=int(np.ceil(np.sqrt(n))), spacing=2.0,
+                  column_spacing=2.0)  # fmt: skip
+    Z, _ = sim.reference(sc)(jnp.asarray(t))
+    X = np.zeros((n, 4, 2))
+    X[:, 0] = np.asarray(Z[:, 0])
+    X[:, 2, 0] = PARAMS.mass * PARAMS.gravity * (1.0 + 0.1 * np.sin(np.arange(n)))
+    return X, fs.systems.vehicle_params(PARAMS, n)
+
+
+def force_error(n: int, t: float) -> float:
+    """max_i |near + far − direct| / max_i |direct| at the formation of ``scale_state``."""
+    X, P = scale_state(n, t)
+    pos = X[:, 0]
+    extent = tuple(float(v) for v in pos.max(axis=0) - pos.min(axis=0))
+    near = downwash_coupling(PARAMS, reach=DEFAULT_REACH, taper=FAR_TAPER, capacity=64)
+    near_f = np.asarray(near.eval(jnp.asarray(X), P))[:, 1, 1] * PARAMS.mass
+    ff = far_field(PARAMS, DEFAULT_REACH, extent)  # type: ignore[arg-type]
+    far_f = np.asarray(ff.force(jnp.asarray(pos), jnp.asarray(X[:, 2, 0])))
+    full = np.asarray(direct_force(pos, X[:, 2, 0], PARAMS))
+    assert np.max(np.abs(far_f)) > 0.1 * np.max(np.abs(full))  # the far field is not small
+    return float(np.max(np.abs(near_f + far_f - full)) / np.max(np.abs(full)))
+
+
+def test_near_plus_far_is_the_all_pairs_force_quick() -> None:
+    assert force_error(400, 1.7) <= 1e-3
+
+
+@pytest.mark.slow  # 4096 vehicles: 16.7 M direct pairs, about a minute on a loaded machine
+@pytest.mark.parametrize("t", [0.0, 1.7])
+def test_near_plus_far_is_the_all_pairs_force_at_4096(t: float) -> None:
+    assert force_error(4096, t) <= 1e-3
+
+
+def test_far_kernel_completes_the_near_taper() -> None:
+    """far kernel + the near part's pair = the whole F_D, zero below and at δy ≤ 0."""
+    d = jnp.asarray([[0.1, 0.5], [2.0, 3.0], [2.6, 4.6], [5.0, 9.0], [1.0, -1.0], [0.0, 0.0]])
+    T = 9.81
+    near = downwash_coupling(PARAMS, reach=DEFAULT_REACH, taper=FAR_TAPER)
+    x = np.zeros((4, 2))
+    got = []
+    for di in np.asarray(d):
+        xj = x.copy()
+        xj[0], xj[2, 0] = di, T
+        pj = {"mass": 1.0, "inertia": 0.1, "L": PARAMS.L}
+        got.append(float(near.pair(jnp.asarray(xj), jnp.asarray(x), pj, pj)[1, 1]))
+    far = np.asarray(far_kernel(d, PARAMS, DEFAULT_REACH, FAR_TAPER)) * T
+    whole = np.asarray(fs.systems.downwash_force(jnp.where(d[:, 1:] > 0, d, 1.0), T, PARAMS))
+    whole = np.where(np.asarray(d[:, 1]) > 0, whole, 0.0)
+    np.testing.assert_allclose(np.asarray(got) + far, whole, rtol=1e-12, atol=1e-15)
+    assert far[0] == 0.0 and far[4] == 0.0 and far[5] == 0.0  # inside the near part, below
+    assert got[3] == 0.0 and far[3] < 0.0  # beyond the reach: all far
+
+
+def test_vehicle_outside_the_mesh_is_nan_not_wrong() -> None:
+    ff = far_field(PARAMS, DEFAULT_REACH, (10.0, 10.0), FarFieldOptions(margin=0.0))
+    pos = jnp.asarray([[0.0, 0.0], [0.0, 5.0], [1.0, 9.0]])
+    F = np.asarray(ff.force(pos, jnp.full(3, 9.81)))
+    assert np.all(np.isfinite(F))
+    far = np.asarray(ff.force(pos.at[2, 1].set(40.0), jnp.full(3, 9.81)))
+    assert np.all(np.isnan(far[2:])) and np.all(np.isfinite(far[:2]))
+
+
+def _run(n: int, reach: str, duration: float) -> float:
+    sc = Scenario(vehicles=n, columns=int(np.sqrt(n)), spacing=2.0, column_spacing=2.0,
+                  controller="approximate", duration=duration, plant_reach=reach)  # fmt: skip
+    return simulate(sc).e_pos
+
+
+def test_far_plant_closed_loop_equals_all_pairs_quick() -> None:
+    full, far = _run(64, "all", 0.5), _run(64, "far", 0.5)
+    assert abs(far - full) <= 0.03 * full, (far, full)
+
+
+@pytest.mark.slow  # three 256-vehicle runs of 500 steps: a few minutes on a loaded machine
+def test_far_plant_closed_loop_equals_all_pairs_at_256() -> None:
+    full, far, cut = (_run(256, r, 5.0) for r in ("all", "far", "truncated"))
+    assert abs(far - full) <= 0.03 * full, (far, full)
+    assert abs(cut - full) > 0.3 * full  # the truncation is another plant (0.072 vs 0.144)
+
+
+def test_far_plant_trims_for_the_far_field() -> None:
+    sc = Scenario(vehicles=64, columns=8, spacing=2.0, column_spacing=2.0, plant_reach="far",
+                  duration=1.0)  # fmt: skip
+    plant = sim.plant_network(sc, sim.size_capacities(sc))
+    assert isinstance(plant, RemainderPlant) and plant.remainder is not None
+    X0 = sim.initial_state(sc, plant)
+    acc = np.asarray(plant.pure_vector_field(X0, jnp.zeros((64, 2))))[:, 1]
+    assert np.max(np.abs(acc)) <= 1e-11  # the reference does not accelerate at t = 0
+    near = sim.plant_network(sc.with_(plant_reach="truncated"))
+    assert not isinstance(near, RemainderPlant)
+
+
+def test_truncated_is_todays_plant_bit_for_bit() -> None:
+    """``plant_reach="truncated"`` is the plant "auto" gave above 256 vehicles before the far
+    field (these numbers are that plant's, computed before the change)."""
+    sc = Scenario(vehicles=300, columns=10, spacing=2.0, column_spacing=2.0, duration=0.2,
+                  controller="approximate", plant_reach="truncated")  # fmt: skip
+    res = simulate(sc)
+    assert res.e_pos == 1.0850542658394097e-05
+    assert res.e_max == 5.189333849386912e-05
+    assert float(res.e_pos_per_vehicle.sum()) == 0.0032551627975182292
+
+
+def test_plant_reach_words() -> None:
+    assert resolve_reach("far", 4, DEFAULT_REACH) == DEFAULT_REACH
+    assert resolve_reach("truncated", 4, DEFAULT_REACH) == DEFAULT_REACH
+    assert resolve_reach("auto", 256, DEFAULT_REACH) is None
+    assert resolve_reach("auto", 257, DEFAULT_REACH) == DEFAULT_REACH
+    planar = Scenario().vehicle
+    assert far_field_on("auto", 257, planar) and not far_field_on("auto", 256, planar)
+    assert far_field_on("far", 4, planar) and not far_field_on("truncated", 300, planar)
+    d3 = Scenario(system="quadrotor3d").vehicle
+    assert not far_field_on("auto", 300, d3)  # the 3D plant stays truncated
+    with pytest.raises(fs.FlatswarmError, match="'plant_reach' = \"far\": the far field is the "
+                       "planar plant's; 3D quadrotors take"):  # fmt: skip
+        far_field_on("far", 4, d3)
+    with pytest.raises(fs.FlatswarmError, match='must be "auto", "all", "far", "truncated" or'):
+        Scenario(plant_reach="near")
+    assert Scenario(plant_reach="far").to_dict()["plant_reach"] == "far"
+    assert _reach(["far"]) == "far" and _reach(["truncated"]) == "truncated"
+    with pytest.raises(fs.FlatswarmError, match="expected 'all', 'auto', 'far', 'truncated' or"):
+        _reach(["near"])
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"cell": (0.0, 0.25)}, r"'cell' must be two numbers in \[0.01, 10\] m"),
+        ({"cell": "fine"}, r"'cell' must be two numbers \(h_x, h_y\)"),
+        ({"cell": (0.25, float("nan"))}, r"'cell' must be two numbers in"),
+        ({"order": 3}, "'order' must be 2 or 4, got 3"),
+        ({"order": True}, "'order' must be 2 or 4"),
+        ({"hold": 1}, "'hold' must be true or false"),
+        ({"margin": -1.0}, r"'margin' must be in \[0, 1e4\] m"),
+        ({"max_cells": 4}, "'max_cells' must be an integer >= 16"),
+    ],
+)
+def test_options_are_checked(kw: dict[str, object], match: str) -> None:
+    with pytest.raises(fs.FlatswarmError, match=f"far field option {match}"):
+        FarFieldOptions(**kw)  # type: ignore[arg-type]
+
+
+def test_mesh_too_large_is_refused() -> None:
+    with pytest.raises(fs.FlatswarmError, match=r"far field mesh of \d+ x \d+ cells .* exceeds "
+                       "max_cells = 1000: give a coarser 'cell'"):  # fmt: skip
+        grid_shape((100.0, 100.0), FarFieldOptions(max_cells=1000))
+    assert grid_shape((10.0, 20.0), FarFieldOptions()) == (77, 117)
