@@ -16,6 +16,7 @@ from ._downwash3d import (
     downwash3d_force_on_axis,
     downwash3d_tail_bound,
 )
+from ._farfield import FarFieldOptions, far_field
 from ._quadrotor import (
     VEHICLE_FIELDS,
     QuadrotorParams,
@@ -37,6 +38,7 @@ from ._unicycle import unicycle
 __all__ = [
     "VEHICLE3D_FIELDS",
     "VEHICLE_FIELDS",
+    "FarFieldOptions",
     "Quadrotor3DParams",
     "QuadrotorParams",
     "body_torque",
@@ -48,6 +50,7 @@ __all__ = [
     "downwash_force",
     "downwash_tail_bound",
     "downwash_torque",
+    "far_field",
     "force_formula",
     "integrator_chain",
     "load_quadrotor3d_params",

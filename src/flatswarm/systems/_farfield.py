@@ -14,7 +14,8 @@ interpolated back, at O(N + M log M) for M cells.
 The truncated plant's own taper (0.5 m) is too sharp for a mesh coarser than about 0.1 m, so the
 far field's near part keeps the reach but tapers over ``FAR_TAPER`` = (1.5, 2.0) m: then the far
 kernel is smooth at 0.25 m cells, and cubic interpolation reaches 5e-4 of the largest force at
-N = 4096 (docs/swarm_scale.md, "The far field").
+N = 4096 (docs/swarm_scale.md, "The far field"). The far field carries the force only: the drag
+torque (``torque=True``) decays faster and stays on the lists.
 """
 
 from __future__ import annotations
