@@ -99,7 +99,7 @@ def _run(n: int, reach: str, duration: float) -> float:
 
 
 def test_far_plant_closed_loop_equals_all_pairs_quick() -> None:
-    full, far = _run(64, "all", 0.5), _run(64, "far", 0.5)
+    full, far = _run(64, "all", 1.0), _run(64, "far", 1.0)
     assert abs(far - full) <= 0.03 * full, (far, full)
 
 
