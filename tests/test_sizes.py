@@ -20,6 +20,7 @@ CLASS_LIMIT = 250
 ALLOWED: dict[str, int] = {
     "control/_controller.py::FlatnessController": 360,
     "simulation/_simulator.py": 403,
+    "experiments/_simulation.py": 421,  # the far field's plant hook
 }
 
 
