@@ -29,6 +29,7 @@ from .control import (  # noqa: E402
     Observation,
 )
 from .model._coupling import Coupling  # noqa: E402
+from .model._edges import chain_edges  # noqa: E402
 from .model._graph import (  # noqa: E402
     ancestors,
     information_set_sizes,
@@ -72,6 +73,7 @@ __all__ = [
     "__version__",
     "allocate",
     "ancestors",
+    "chain_edges",
     "control",
     "fly",
     "information_set_sizes",

@@ -20,10 +20,17 @@ import numpy as np
 
 from .._errors import FlatswarmError, ShapeError, StructureError
 from .._types import Array, FlatState, JointInput, VirtualInput
-from ..model import _graph, _sums
+from ..model import _edges, _graph, _sums
 from ..model._coupling import Coupling
 from ..model._network import Network
-from ..neighbours._cells import CellList, NeighbourCache, Neighbours, cache_init, cache_update
+from ..neighbours._cells import (
+    CellList,
+    NeighbourCache,
+    Neighbours,
+    all_others,
+    cache_init,
+    cache_update,
+)
 from ._disturbance import DisturbanceObserver, DisturbanceState
 from ._gain import as_gain
 from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
@@ -243,15 +250,19 @@ class FlatnessController(AbstractController):
     def members(self, X: Array, nb: Neighbours | None = None) -> tuple[Array, Array]:
         """Padded members (N, C) and mask of every agent's communication set, itself first.
 
-        One hop: the agent and its in-neighbours on the model's lists. An all-pairs model without
-        one-hop sets: everyone (a superset, exact for :meth:`agent_input`).
+        One hop: the agent and its in-neighbours on the model's lists. An all-pairs model, or
+        one on a declared graph, without one-hop sets: everyone (a superset, exact for
+        :meth:`agent_input`).
         """
         cpl, P, N = self.model.coupling, self.model.params, self.model.n
         own = jnp.arange(N, dtype=jnp.int32)[:, None]
         if cpl is None:
             return own, jnp.ones((N, 1), bool)
         struct = _sums.structure_of(cpl, X, nb)
-        if _graph.one_hop(cpl, self.model.r):
+        one_hop = _graph.one_hop(cpl, self.model.r)
+        if cpl.edges is not None and not one_hop:
+            struct = all_others(N)
+        if one_hop:
             edges = _sums.edges(cpl, X, struct, P)
         else:
             edges = struct.mask
@@ -312,7 +323,9 @@ class FlatnessController(AbstractController):
         dt = gains.dt
         return v, (do.agent_predict(xf, v, gains), age + dt)
 
-    def _local(self, view: AgentView) -> tuple[Array, Array, Array, Array, Any, Array]:
+    def _local(
+        self, view: AgentView
+    ) -> tuple[Array, Array, Array, Array, Any, Array, Neighbours | None]:
         cpl = self.model.coupling
         if cpl is not None and not cpl.is_pairwise:
             raise StructureError(
@@ -333,7 +346,10 @@ class FlatnessController(AbstractController):
         z = jnp.where(mask[:, None, None], z, z[slot])
         v = jnp.where(mask[:, None], v, v[slot])
         P = _gather(self.model.params, jnp.where(mask, ids, own))
-        return z, v, mask, slot, P, ids
+        nb = None  # a declared graph's in-edges among the members, by slot
+        if cpl is not None and cpl.edges is not None:
+            nb = _edges.local_neighbours(cpl.static_lists(self.model.n), ids, mask)  # type: ignore[arg-type]
+        return z, v, mask, slot, P, ids, nb
 
     def agent_input(self, view: AgentView) -> Array:
         """u^i = Ψ^i from the members' (z^j, v^j) alone, (m,).
@@ -342,8 +358,8 @@ class FlatnessController(AbstractController):
         lower-triangular model, in-neighbours for the cut-off model). Pure; jit it once
         (:meth:`jitted_agent_input`) and call it with any membership of the same capacity.
         """
-        z, v, mask, slot, P, _ = self._local(view)
-        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None, None)
+        z, v, mask, slot, P, _, nb = self._local(view)
+        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None, nb)
         return U[slot]
 
     def agent_flat_state(self, view: AgentView) -> Array:
@@ -352,8 +368,8 @@ class FlatnessController(AbstractController):
         The model-based measurement of one vehicle: the members must include every subsystem
         that Λ^i reads (e.g. its ancestors under exact downwash).
         """
-        x, _, mask, slot, P, _ = self._local(view._replace(v=jnp.zeros(view.z.shape[::2])))
-        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None, None)
+        x, _, mask, slot, P, _, nb = self._local(view._replace(v=jnp.zeros(view.z.shape[::2])))
+        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None, nb)
         return Z[slot]
 
     def jitted_agent_input(self) -> Callable[[AgentView], Array]:

@@ -26,7 +26,7 @@ import numpy as np
 from .._errors import ShapeError, StructureError
 from .._types import Adjacency, Array, JointState
 from ..neighbours._cells import CellList, Neighbours
-from . import _structure, _sums
+from . import _edges, _structure, _sums
 from ._signature import check_signature, params_or_empty
 
 Structure = Literal["lower", "strong"]
@@ -94,6 +94,12 @@ class Coupling:
             sorts its own members exactly as the network does. It is read on primal values
             (never differentiated), from y, which both Λ (X) and Φ (Z) know; ties keep the index
             order.
+        edges: optional declared static graph (pairwise form only): an integer (E, 2) array of
+            edges (j, i), or ``edges(n) -> (E, 2)`` so that one coupling serves any N (e.g.
+            :func:`chain_edges`). Δ^i then sums ``pair`` over the in-edges of i alone,
+            Δ^i = Σ_{(j, i) ∈ E} pair(x^j, x^i, p_j, p_i), and G(X) is E: a chain's information
+            sets are tight. No self-loop or repeated edge; under "lower" without an ``order``
+            key, j < i on every edge. Excludes ``neighbours`` and ``graph``.
     """
 
     delta: Callable[..., Array] | None = None
@@ -112,6 +118,7 @@ class Coupling:
     pair_order: Callable[..., Array] | None = None
     pair_domain: Callable[..., Array] | None = None
     order: Callable[[Array, Any], Array] | None = None
+    edges: _edges.Edges | None = None
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -122,11 +129,14 @@ class Coupling:
             )
         if self.pair is None and any(
             getattr(self, k) is not None
-            for k in ("neighbours", "pair_edge", "pair_order", "pair_domain")
+            for k in ("neighbours", "pair_edge", "pair_order", "pair_domain", "edges")
         ):
             raise ShapeError(
-                "neighbours, pair_edge, pair_order and pair_domain need the pairwise form pair=..."
+                "neighbours, edges, pair_edge, pair_order and pair_domain need the pairwise form "
+                "pair=..."
             )
+        if self.edges is not None:
+            self._check_edges()
         if self.neighbours is not None and not isinstance(self.neighbours, CellList):
             raise ShapeError(f"neighbours must be a CellList, got {type(self.neighbours).__name__}")
         for name, n_args, form in _MAPS:
@@ -151,6 +161,32 @@ class Coupling:
                         f"structure (orders 1..{limit})"
                     )
             object.__setattr__(self, "reads", reads)
+
+    def _check_edges(self) -> None:
+        for other in ("neighbours", "graph"):
+            if getattr(self, other) is not None:
+                raise ShapeError(
+                    f"{self.name}: give edges= or {other}=, not both (the edges are the graph)"
+                )
+        if callable(self.edges):
+            check_signature(self.edges, 1, f"{self.name}: edges", "edges(n) -> (E, 2)")
+            return
+        arr = _edges.as_edges(self.edges, self.name)
+        if self.ordered_edges:
+            _edges.check_order(arr, self.name)
+        # A tuple, so that the coupling stays a hashable value.
+        object.__setattr__(self, "edges", tuple((int(j), int(i)) for j, i in arr))
+
+    @property
+    def ordered_edges(self) -> bool:
+        """True if the declared edges must run j < i (a "lower" coupling in the index order)."""
+        return self.structure == "lower" and self.order is None
+
+    def static_lists(self, n: int) -> Neighbours | None:
+        """The declared graph's constant in-neighbour lists for N = n (None without ``edges``)."""
+        if self.edges is None:
+            return None
+        return _edges.static_neighbours(self.edges, n, self.name, self.ordered_edges)
 
     def permutation(self, Y: Array, P: Any = None) -> Array:
         """(N,) int: the subsystems in the acyclic order at flat outputs Y (N, m), first the

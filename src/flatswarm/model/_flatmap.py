@@ -67,23 +67,30 @@ def _vmap_sub(fn: Callable[..., Array], P: Any) -> Callable[..., Array]:
 
 def coupling_delta(cpl: Coupling, X: JointState, P: Any, mask: Mask, nb: Nb = None) -> Array:
     """Δ(X) of the whole network (over the neighbours ``nb``, if any), or of the masked one."""
-    return cpl.eval(X, P, nb) if mask is None else _sums.masked_delta(cpl, X, mask, P)
+    return cpl.eval(X, P, nb) if mask is None else _sums.masked_delta(cpl, X, mask, P, nb)
 
 
 def neighbours_for(cpl: Coupling | None, Y: Array, mask: Mask, nb: Nb) -> Nb:
     """The neighbour lists a map runs on: those given, else built from the primal outputs Y.
 
     Built before any jet call, so the search is never differentiated. A masked sub-network
-    (one agent's view) sums over its members instead.
+    (one agent's view) sums over its members instead, on the lists given with it (a declared
+    graph's, in the members' slots). A declared graph's own lists are constants.
     """
-    if nb is not None or mask is not None or cpl is None or cpl.neighbours is None:
+    if nb is not None or cpl is None:
+        return nb
+    if cpl.edges is not None and mask is None:
+        return cpl.static_lists(Y.shape[0])
+    if mask is not None or cpl.neighbours is None:
         return nb
     return cpl.neighbours(Y)
 
 
-def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask) -> Array:
+def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask, nb: Nb = None) -> Array:
     """Δ^i(X) of the whole network, or of the masked sub-network."""
-    return cpl.eval_row(X, i, P) if mask is None else _sums.masked_row(cpl, X, i, mask, P)
+    if mask is None:
+        return cpl.eval_row(X, i, P, nb)
+    return _sums.masked_row(cpl, X, i, mask, P, nb)
 
 
 def stage_kinds(sub: PureFeedbackSystem, coupling: Coupling | None) -> tuple[StageKind, ...]:
@@ -140,13 +147,15 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
         def pad_with(Xp: Array, Xk: Array) -> Array:
             return _pad_orders(jnp.concatenate([Xp, Xk[:, None]], axis=1), r)
 
-        def top_down_nb(Xs: Array, dS: Array, P: Any, nb: Neighbours) -> Array:
+        def top_down_nb(Xs: Array, dS: Array, P: Any, nb: Neighbours, mask: Mask) -> Array:
             # Row i reads only its K candidates: the jet runs on gathered (K, ...) series and
             # the carry is updated in place, so one row costs O(K), not O(N).
             Pn = params_or_empty(P)
 
             def body(carry: Array, i: Array) -> tuple[Array, None]:
                 idx, msk = nb.idx[i], nb.mask[i]
+                if mask is not None:
+                    msk = msk & mask[idx]
                 p_i = None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
                 pi = jax.tree_util.tree_map(lambda a: a[i], Pn)
                 Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
@@ -167,8 +176,8 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
             return out
 
         def top_down(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
-            if nb is not None and mask is None:
-                return top_down_nb(Xs, dS, P, nb)
+            if nb is not None:
+                return top_down_nb(Xs, dS, P, nb, mask)
             N = Xs.shape[1]
             use_row = cpl.has_row or mask is not None
 

@@ -124,6 +124,8 @@ class Network:
             raise ShapeError("subsystem must be a PureFeedbackSystem")
         if cpl is not None and not isinstance(cpl, Coupling):
             raise ShapeError("coupling must be a Coupling or None")
+        if cpl is not None:
+            cpl.static_lists(int(self.n))  # a declared graph's edges checked against N, always
         P = broadcast_params(sub, int(self.n), self.params)
         object.__setattr__(self, "params", P)
         if self.validate:

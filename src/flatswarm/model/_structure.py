@@ -18,7 +18,7 @@ import numpy as np
 
 from .._errors import NonFiniteError, ShapeError, StructureError
 from .._types import Array, JointState
-from . import _sums
+from . import _edges, _sums
 from ._signature import params_or_empty
 from ._sums import _take
 
@@ -51,6 +51,8 @@ def adjacency(cpl: Coupling, X: JointState, P: Any = None) -> np.ndarray:
     if cpl.graph is not None:
         G = cpl.graph(jnp.asarray(X), params_or_empty(P))
         A = _as_adjacency(G, X.shape[0], cpl.name)
+    elif cpl.edges is not None:
+        A = _edges.adjacency(cpl.edges, X.shape[0], cpl.name, cpl.ordered_edges)
     elif cpl.pair is not None:
         A = np.array(
             compiled(cpl, "adjacency", partial(_sums.adjacency_pure, cpl))(jnp.asarray(X), P)
@@ -103,6 +105,8 @@ def pattern_fn(
         Pn = params_or_empty(P)
         idx = jnp.arange(N) if rows_key is None else jnp.asarray(rows_key)
 
+        lists = cpl.static_lists(N)
+
         def row(i: Array) -> Array:
             xi, pi = X[i], _take(Pn, i)
             Jj, Ji = jax.vmap(
@@ -110,7 +114,10 @@ def pattern_fn(
                     xj, xi
                 )
             )(X, Pn)  # (N, r, m, r, m) each
-            other = jnp.arange(N) != i
+            if lists is None:
+                other = jnp.arange(N) != i
+            else:  # a declared graph: the in-edges of i alone
+                other = jnp.zeros(N, bool).at[lists.idx[i]].max(lists.mask[i])
             dj = jnp.where(other[:, None, None], jnp.any(Jj != 0, axis=(2, 4)), False)
             di = jnp.any(jnp.where(other[:, None, None, None, None], Ji != 0, False), axis=0)
             di = jnp.any(di, axis=(1, 3))  # (r, r): Δ^i_k on x^i_s

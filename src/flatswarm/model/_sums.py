@@ -54,9 +54,12 @@ def gather_others(cpl: Coupling, X: JointState, idx: Array) -> Array:
 
 
 def structure_of(cpl: Coupling, X: JointState, nb: Neighbours | None = None) -> Neighbours:
-    """The padded candidates that sums over j run on: ``nb``, a fresh list, or all pairs."""
+    """The padded candidates that sums over j run on: ``nb``, a fresh list, the declared
+    graph's constant lists, or all pairs."""
     if nb is not None:
         return nb
+    if cpl.edges is not None:
+        return cpl.static_lists(X.shape[0])  # type: ignore[return-value]
     if cpl.neighbours is not None:
         return cpl.neighbours(jax.lax.stop_gradient(X[:, 0]))
     return all_others(X.shape[0])
@@ -159,12 +162,23 @@ def order_ok(cpl: Coupling, X: JointState, nb: Neighbours | None = None, P: Any 
     return ~jnp.any(late, axis=1)
 
 
-def masked_delta(cpl: Coupling, X: JointState, mask: Array, P: Any = None) -> Array:
+def listed(cpl: Coupling) -> bool:
+    """True if the coupling's sums run on neighbour lists (a cell list's or a declared graph's)."""
+    return cpl.neighbours is not None or cpl.edges is not None
+
+
+def masked_delta(
+    cpl: Coupling, X: JointState, mask: Array, P: Any = None, nb: Neighbours | None = None
+) -> Array:
     """Δ of the sub-network of the subsystems with ``mask`` True (pairwise form only).
 
     Rows of masked-out subsystems are still computed (from the members' data) but never feed
-    a member, so padded slots cannot change what a member gets. -> (N, r, m).
+    a member, so padded slots cannot change what a member gets. With lists ``nb`` (in X's own
+    slots), or a declared graph, the sum runs on them. -> (N, r, m).
     """
+    if nb is not None or cpl.edges is not None:
+        nb = structure_of(cpl, X, nb)
+        return rows_sum(cpl, X, None, nb.idx, nb.mask & mask[nb.idx], P)
     N = X.shape[0]
     Pn = params_or_empty(P)
 
@@ -183,15 +197,21 @@ def evaluate(cpl: Coupling, X: JointState, P: Any = None, nb: Neighbours | None 
     differentiated.
     """
     if cpl.pair is not None:
-        if cpl.neighbours is not None or nb is not None:
+        if listed(cpl) or nb is not None:
             return neighbour_delta(cpl, X, structure_of(cpl, X, nb), P)
         return masked_delta(cpl, X, jnp.ones(X.shape[0], bool), P)
     assert cpl.delta is not None
     return cpl.delta(X, params_or_empty(P))
 
 
-def masked_row(cpl: Coupling, X: JointState, i: Array, mask: Array, P: Any = None) -> Array:
-    """Δ^i of the sub-network with ``mask`` True (pairwise form only), shape (r, m)."""
+def masked_row(
+    cpl: Coupling, X: JointState, i: Array, mask: Array, P: Any = None, nb: Neighbours | None = None
+) -> Array:
+    """Δ^i of the sub-network with ``mask`` True (pairwise form only), shape (r, m); on the
+    lists ``nb`` or the declared graph as :func:`masked_delta`."""
+    if nb is not None or cpl.edges is not None:
+        nb = structure_of(cpl, X, nb)
+        return neighbour_row(cpl, X, i, nb.idx[i], nb.mask[i] & mask[nb.idx[i]], P)
     N = X.shape[0]
     Pn = params_or_empty(P)
     xi, pi = X[i], _take(Pn, i)
@@ -206,7 +226,7 @@ def evaluate_row(
     """Δ^i(X), shape (r, m): ``row`` if given, a sum over j for a pairwise coupling."""
     if cpl.row is not None:
         return cpl.row(X, i, params_or_empty(P))
-    if cpl.pair is not None and (cpl.neighbours is not None or nb is not None):
+    if cpl.pair is not None and (listed(cpl) or nb is not None):
         nb = structure_of(cpl, X, nb)
         return neighbour_row(cpl, X, i, nb.idx[i], nb.mask[i], P)
     if cpl.pair is not None:
@@ -232,6 +252,9 @@ def adjacency_pure(cpl: Coupling, X: JointState, P: Any = None) -> Array:
         G = jnp.asarray(cpl.graph(X, params_or_empty(P)))
         if G.dtype != jnp.bool_:
             G = jnp.zeros((N, N), bool).at[G[:, 0], G[:, 1]].set(True)
+    elif cpl.edges is not None:
+        nb = structure_of(cpl, X)
+        G = jnp.zeros((N, N), bool).at[nb.idx, jnp.arange(N)[:, None]].max(nb.mask)
     elif cpl.pair is not None:
         Pn = params_or_empty(P)
 
