@@ -57,7 +57,7 @@ def test_chain_edges() -> None:
 
 
 def test_delta_equals_the_dense_chain(nets) -> None:
-    kind, net, dense = nets
+    _, net, dense = nets
     assert net.coupling.reads == dense.coupling.reads
     assert net.coupling.acts_on == dense.coupling.acts_on
     assert net.stages == dense.stages
@@ -96,9 +96,7 @@ def test_information_sets_are_tight(nets) -> None:
     assert lists.idx.shape == (N, 1)
     np.testing.assert_array_equal(lists.mask[:, 0], np.arange(N) > 0)
     cpl = net.coupling
-    sizes, over = fs.information_set_sizes(
-        lists.idx, lists.mask, r, cpl.read_map(r), cpl.structure
-    )
+    sizes, over = fs.information_set_sizes(lists.idx, lists.mask, r, cpl.read_map(r), cpl.structure)
     assert np.asarray(sizes).tolist() == want and not bool(over)
 
 
@@ -145,7 +143,7 @@ def test_closed_loop_matches_the_dense_chain(nets) -> None:
 
 
 def test_agent_input_from_its_information_set(nets) -> None:
-    kind, net, _ = nets
+    _, net, _ = nets
     ctrl = fs.FlatnessController(net)
     X = jax.random.normal(jax.random.PRNGKey(4), net.state_shape)
     Z = net.state_to_flat(X)
@@ -159,11 +157,15 @@ def test_agent_input_from_its_information_set(nets) -> None:
         np.testing.assert_allclose(ctrl.agent_flat_state(x_view), Z[i], atol=1e-12)
 
 
+OUT_OF_RANGE = r"chain: edge \(j=5, i=6\) is out of range 0\.\.5 \(N = 6\)"
+
+
 @pytest.mark.parametrize(
     ("edges", "structure", "error", "match"),
     [
-        (np.array([[0, 1], [5, 6]]), "strong", fs.ShapeError, r"edge \(j=5, i=6\) is out of range 0\.\.5"),
-        (lambda n: np.array([[n - 1, n]]), "strong", fs.ShapeError, r"edge \(j=5, i=6\) is out of range"),
+        (np.array([[0, 1], [5, 6]]), "strong", fs.ShapeError, OUT_OF_RANGE),
+        (lambda n: np.array([[n - 1, n]]), "strong", fs.ShapeError, OUT_OF_RANGE),
+        (np.array([[-1, 1]]), "strong", fs.ShapeError, r"\(j=-1, i=1\) is out of range"),
         (np.array([[0, 1], [2, 2]]), "strong", fs.ShapeError, r"edge \(j=2, i=2\) is a self-loop"),
         (np.array([[0, 1], [0, 1]]), "strong", fs.ShapeError, r"edge \(j=0, i=1\) is given twice"),
         (np.array([[0, 1], [3, 2]]), "lower", fs.StructureError, r"edge \(j=3, i=2\) has j > i"),

@@ -12,7 +12,6 @@ no overflow, nothing recompiles.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Union
 
 import jax.numpy as jnp
 import numpy as np
@@ -22,7 +21,7 @@ from .._types import Array
 from ..neighbours._cells import Neighbours
 
 #: ``edges=``: an integer (E, 2) array of (j, i), or ``edges(n) -> (E, 2)`` for any N.
-Edges = Union[np.ndarray, Array, Callable[[int], object]]
+Edges = np.ndarray | Array | Callable[[int], object] | tuple[tuple[int, int], ...]
 
 
 def chain_edges(n: int) -> np.ndarray:
@@ -48,7 +47,8 @@ def as_edges(got: object, name: str, n: int | None = None) -> np.ndarray:
     top = np.inf if n is None else n - 1
     for j, i in arr.tolist():
         if j < 0 or i < 0 or j > top or i > top:
-            raise ShapeError(f"{name}: edge (j={j}, i={i}) is out of range 0..{n - 1} (N = {n})")
+            span = "(indices are >= 0)" if n is None else f"0..{n - 1} (N = {n})"
+            raise ShapeError(f"{name}: edge (j={j}, i={i}) is out of range {span}")
         if j == i:
             raise ShapeError(f"{name}: edge (j={j}, i={i}) is a self-loop; Δ^i sums over j ≠ i")
     _, first, counts = np.unique(arr, axis=0, return_index=True, return_counts=True)
@@ -96,7 +96,9 @@ def static_neighbours(edges: Edges, n: int, name: str, ordered: bool = False) ->
     idx[dst, slot] = src
     mask = np.zeros((n, K), bool)
     mask[dst, slot] = True
-    out = Neighbours(jnp.asarray(idx), jnp.asarray(mask), jnp.asarray(deg), jnp.asarray(0, jnp.int32))
+    out = Neighbours(
+        jnp.asarray(idx), jnp.asarray(mask), jnp.asarray(deg), jnp.asarray(0, jnp.int32)
+    )
     if not len(arr):
         return out
     live = jnp.ones(len(arr), bool)

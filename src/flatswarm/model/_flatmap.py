@@ -86,7 +86,9 @@ def neighbours_for(cpl: Coupling | None, Y: Array, mask: Mask, nb: Nb) -> Nb:
     return cpl.neighbours(Y)
 
 
-def coupling_row(cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask, nb: Nb = None) -> Array:
+def coupling_row(
+    cpl: Coupling, X: JointState, i: Array, P: Any, mask: Mask, nb: Nb = None
+) -> Array:
     """Δ^i(X) of the whole network, or of the masked sub-network."""
     if mask is None:
         return cpl.eval_row(X, i, P, nb)
