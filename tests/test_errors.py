@@ -123,10 +123,10 @@ def test_acts_on_and_graph_checked() -> None:
     with pytest.raises(fs.StructureError, match=r"acts_on=\(1,\) excludes order 2"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=fs.Coupling(delta, acts_on=(1,)))
     no_edges = fs.Coupling(delta, graph=lambda X, P: jnp.zeros((2, 2), bool))
-    with pytest.raises(fs.StructureError, match=r"graph\(X\) lacks edge \(j=0, i=1\)"):
+    with pytest.raises(fs.StructureError, match=r"graph\(X, P\) lacks edge \(j=0, i=1\)"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=no_edges)
     wrong_row = fs.Coupling(delta, row=lambda X, i, P: jnp.zeros((2, 1)))
-    with pytest.raises(fs.StructureError, match=r"row\(X, i\) differs from delta\(X\)\[i\]"):
+    with pytest.raises(fs.StructureError, match=r"row\(X, i, P\) differs from delta\(X, P\)\[i\]"):
         fs.Network(integrator_chain(2, 1), n=2, coupling=wrong_row)
 
 

@@ -23,6 +23,7 @@ from .._types import Array, FlatState, JointInput, VirtualInput
 from ..model import _edges, _graph, _sums
 from ..model._coupling import Coupling
 from ..model._network import Network
+from ..model._signature import slice_params
 from ..neighbours._cells import (
     CellList,
     NeighbourCache,
@@ -35,10 +36,6 @@ from ._disturbance import DisturbanceObserver, DisturbanceState
 from ._gain import as_gain
 from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
 from ._measurement import AbstractMeasurement, ModelBased, Observation
-
-
-def _gather(P: Any, idx: Array) -> Any:
-    return None if P is None else jax.tree_util.tree_map(lambda a: a[idx], P)
 
 
 @dataclass(frozen=True)
@@ -345,7 +342,7 @@ class FlatnessController(AbstractController):
         v = jnp.asarray(view.v)[order]
         z = jnp.where(mask[:, None, None], z, z[slot])
         v = jnp.where(mask[:, None], v, v[slot])
-        P = _gather(self.model.params, jnp.where(mask, ids, own))
+        P = slice_params(self.model.params, jnp.where(mask, ids, own))
         nb = None  # a declared graph's in-edges among the members, by slot
         if cpl is not None and cpl.edges is not None:
             nb = _edges.local_neighbours(cpl.static_lists(self.model.n), ids, mask)  # type: ignore[arg-type]

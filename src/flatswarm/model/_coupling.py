@@ -1,6 +1,7 @@
 """Coupling terms Δ(X) on the joint state (paper Def. 1 and Def. 2): the value a user writes.
 
-Indices: subsystems are 0-based; orders are 1-based as in the paper. ``delta(X)[i, k-1]`` is Δ^i_k.
+Indices: subsystems are 0-based; orders are 1-based as in the paper. ``delta(X, P)[i, k-1]``
+is Δ^i_k.
 
 A coupling is given either densely, ``delta(X, P) -> (N, r, m)``, or in pairwise form,
 ``pair(x_j, x_i, p_j, p_i) -> (r, m)``, the effect of subsystem j on subsystem i, summed over

@@ -30,7 +30,7 @@ from .._types import Array, FlatState, JointInput, JointState, VirtualInput
 from ..neighbours._cells import Neighbours
 from . import _sums
 from ._coupling import Coupling
-from ._signature import params_or_empty
+from ._signature import params_or_empty, slice_params
 from ._subsystem import PureFeedbackSystem
 
 StageKind = Literal["uncoupled", "parallel", "top-down"]
@@ -158,9 +158,9 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 idx, msk = nb.idx[i], nb.mask[i]
                 if mask is not None:
                     msk = msk & mask[idx]
-                p_i = None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
-                pi = jax.tree_util.tree_map(lambda a: a[i], Pn)
-                Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+                p_i = slice_params(P, i)
+                pi = slice_params(Pn, i)
+                Pj = slice_params(Pn, idx)
 
                 def g(Xp_j: Array, Xk_j: Array, Xp_i: Array, Xk_i: Array, dp_i: Array) -> Array:
                     xj = pad_with(Xp_j, Xk_j)  # (K, r, m)
@@ -184,7 +184,7 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
             use_row = cpl.has_row or mask is not None
 
             def step(carry: Array, onehot: Array, i: Array) -> Array:
-                p_i = None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
+                p_i = slice_params(P, i)
                 if use_row:  # only Δ^i is evaluated: the cost of one row per step
 
                     def g(Xp: Array, dp_i: Array, Xk: Array) -> Array:

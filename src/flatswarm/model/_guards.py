@@ -83,7 +83,7 @@ def check_domain(net: Network, X: Array, *, order: bool = True) -> None:
         if bad.size:
             raise SingularityError(
                 f"subsystem i={int(bad[0])} is outside the domain of {cpl.name}: "
-                f"{cpl.domain_help or 'domain(X) is False there'}"
+                f"{cpl.domain_help or 'domain(X, P) is False there'}"
             )
     if order and cpl.structure == "lower" and cpl.is_pairwise:
         ok = np.asarray(net._maps["order"](X), dtype=bool)

@@ -74,10 +74,6 @@ def broadcast_params(sub: PureFeedbackSystem, n: int, params: Any) -> Any:
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def _slice(P: Any, i: int | Array) -> Any:
-    return None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
-
-
 @dataclass(frozen=True)
 class Network:
     """N pure-feedback subsystems coupled by Δ (Theorems 1–2).

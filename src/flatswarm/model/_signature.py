@@ -23,6 +23,16 @@ def params_or_empty(p: Any) -> Any:
     return NO_PARAMS if p is None else p
 
 
+def slice_params(P: Any, i: Any) -> Any:
+    """Subsystem i's slice (or the slices at an index array) of parameters with a leading N
+    axis; None stays None (a subsystem's own defaults then apply)."""
+    if P is None:
+        return None
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: a[i], P)
+
+
 def check_signature(fn: Callable[..., Any], n_args: int, what: str, form: str) -> None:
     """Raise one :class:`ShapeError` naming ``what`` if ``fn`` cannot take ``n_args`` positionals.
 
@@ -43,3 +53,46 @@ def check_signature(fn: Callable[..., Any], n_args: int, what: str, form: str) -
             f"{what} must take {n_args} positional arguments, {form} (the parameters come last, "
             f"always; {{}} when there are none), but its signature is {sig}"
         ) from None
+
+
+def trace_shape(
+    fn: Callable[..., Any],
+    args: tuple[Any, ...],
+    *,
+    what: str,
+    on: str,
+    want: tuple[int, ...],
+    want_text: str,
+    params: Any,
+    owner: str = "the",
+    hint: str = "",
+) -> None:
+    """Trace a user map abstractly (no compile) and raise one :class:`ShapeError` naming it.
+
+    Args:
+        fn: the map, called as ``fn(*args)`` under ``jax.eval_shape``.
+        args: its arguments (``jax.ShapeDtypeStruct``s or arrays).
+        what: the map in the message, e.g. ``"spring: pair(x_j, x_i, p_j, p_i)"``.
+        on: what it was traced on, e.g. ``"x of shape (r, m) = (2, 1)"``.
+        want: the shape it must return; want_text: that shape in the message.
+        params: the parameters it was given (their keys are listed when one is missing).
+        owner: whose parameters, e.g. ``"the network's"``; hint: advice after the keys.
+    """
+    import jax
+
+    try:
+        out = jax.eval_shape(fn, *args)
+    except KeyError as exc:
+        p = params_or_empty(params)
+        keys = sorted(p) if isinstance(p, dict) else type(p).__name__
+        raise ShapeError(
+            f"{what} reads params[{exc.args[0]!r}], which {owner} parameters do not have "
+            f"(keys: {keys}){hint}"
+        ) from None
+    except (TypeError, ValueError, IndexError) as exc:
+        msg = " ".join(str(exc).split())[:200]
+        raise ShapeError(f"{what} fails on {on}: {type(exc).__name__}: {msg}") from None
+    if getattr(out, "shape", None) != want:
+        raise ShapeError(
+            f"{what} must return shape {want_text}, got {getattr(out, 'shape', type(out).__name__)}"
+        )

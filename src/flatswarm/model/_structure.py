@@ -19,8 +19,7 @@ import numpy as np
 from .._errors import NonFiniteError, ShapeError, StructureError
 from .._types import Array, JointState
 from . import _edges, _sums
-from ._signature import params_or_empty
-from ._sums import _take
+from ._signature import params_or_empty, slice_params
 
 if TYPE_CHECKING:
     from ._coupling import Coupling
@@ -108,7 +107,7 @@ def pattern_fn(
         lists = cpl.static_lists(N)
 
         def row(i: Array) -> Array:
-            xi, pi = X[i], _take(Pn, i)
+            xi, pi = X[i], slice_params(Pn, i)
             Jj, Ji = jax.vmap(
                 lambda xj, pj: jax.jacfwd(lambda a, b: _sums.pair_value(cpl, a, b, pj, pi), (0, 1))(
                     xj, xi
@@ -226,7 +225,7 @@ def check_delta_values(cpl: Coupling, out: np.ndarray, rows: np.ndarray | None) 
             else " at a state drawn by its sampler"
         )
         raise NonFiniteError(
-            f"{cpl.name}: delta(X) is non-finite at subsystem i={i}, order k={k + 1}{where}"
+            f"{cpl.name}: delta(X, P) is non-finite at subsystem i={i}, order k={k + 1}{where}"
         )
     if rows is None:
         return
@@ -235,13 +234,13 @@ def check_delta_values(cpl: Coupling, out: np.ndarray, rows: np.ndarray | None) 
         bad = np.abs(rows - out).max(axis=(1, 2)) if rows.shape == out.shape else np.zeros(1)
         i = int(np.argmax(bad))
         raise StructureError(
-            f"{cpl.name}: row(X, i) differs from delta(X)[i] at subsystem i={i} "
+            f"{cpl.name}: row(X, i, P) differs from delta(X, P)[i] at subsystem i={i} "
             f"(max error {err:.3g})"
         )
 
 
 def check_graph(cpl: Coupling, X: JointState, dep_at_X: np.ndarray, P: Any = None) -> None:
-    """Raise if a supplied ``graph(X)`` lacks an edge that the Jacobian at X shows."""
+    """Raise if a supplied ``graph(X, P)`` lacks an edge that the Jacobian at X shows."""
     if cpl.graph is None:
         return
     N = X.shape[0]
@@ -252,7 +251,7 @@ def check_graph(cpl: Coupling, X: JointState, dep_at_X: np.ndarray, P: Any = Non
     if len(missing):
         j, i = missing[0]
         raise StructureError(
-            f"{cpl.name}: graph(X) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
+            f"{cpl.name}: graph(X, P) lacks edge (j={j}, i={i}), but Δ^{i} depends on x^{j}"
         )
     assert A.shape == (N, N)
 
@@ -281,17 +280,19 @@ def _as_adjacency(G: object, n: int, name: str) -> np.ndarray:
     arr = np.asarray(G)
     if arr.dtype == bool:
         if arr.shape != (n, n):
-            raise ShapeError(f"{name}: graph(X) adjacency must have shape (N, N), got {arr.shape}")
+            raise ShapeError(
+                f"{name}: graph(X, P) adjacency must have shape (N, N), got {arr.shape}"
+            )
         A = arr.copy()
     elif np.issubdtype(arr.dtype, np.integer) and arr.ndim == 2 and arr.shape[1] == 2:
         if arr.size and (arr.min() < 0 or arr.max() >= n):
-            raise ShapeError(f"{name}: graph(X) edge (j, i) out of range 0..{n - 1}")
+            raise ShapeError(f"{name}: graph(X, P) edge (j, i) out of range 0..{n - 1}")
         A = np.zeros((n, n), dtype=bool)
         A[arr[:, 0], arr[:, 1]] = True
     else:
         raise ShapeError(
-            f"{name}: graph(X) must be a boolean (N, N) adjacency or integer (E, 2) edges (j, i), "
-            f"got dtype {arr.dtype} and shape {arr.shape}"
+            f"{name}: graph(X, P) must be a boolean (N, N) adjacency or integer (E, 2) edges "
+            f"(j, i), got dtype {arr.dtype} and shape {arr.shape}"
         )
     np.fill_diagonal(A, False)
     return A

@@ -15,7 +15,7 @@ import numpy as np
 
 from .._errors import NonFiniteError, ShapeError, SingularityError, StructureError
 from .._types import Array
-from ._signature import check_signature, params_or_empty
+from ._signature import check_signature, params_or_empty, trace_shape
 
 #: Reciprocal condition number below which a Jacobian of Assumption 1 counts as singular.
 SINGULAR_RCOND = 1e-10
@@ -180,27 +180,12 @@ class PureFeedbackSystem:
         for k in range(1, r + 1):
             for label, fn, n_args in (("dynamics", self.f, k + 1), ("inverses", self.h, k + 1)):
                 sym = "f̄" if label == "dynamics" else "h"
-                try:
-                    out = jax.eval_shape(
-                        lambda *b, fn=fn, k=k: fn(k, *b, params=p), *[blk] * n_args
-                    )
-                except KeyError as exc:
-                    raise ShapeError(
-                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) reads params[{exc.args[0]!r}]"
-                        f", which the parameters do not have (keys: "
-                        f"{sorted(p) if isinstance(p, dict) else type(p).__name__})"
-                    ) from None
-                except (TypeError, ValueError, IndexError) as exc:
-                    msg = " ".join(str(exc).split())[:200]
-                    raise ShapeError(
-                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) fails on {n_args} arguments "
-                        f"of shape (m,) = ({m},): {type(exc).__name__}: {msg}"
-                    ) from None
-                if getattr(out, "shape", None) != (m,):
-                    raise ShapeError(
-                        f"{self.name}: {label}[{k - 1}] ({sym}_{k}) must return shape (m,) = "
-                        f"({m},), got {getattr(out, 'shape', type(out).__name__)}"
-                    )
+                trace_shape(
+                    lambda *b, fn=fn, k=k: fn(k, *b, params=p), (blk,) * n_args,
+                    what=f"{self.name}: {label}[{k - 1}] ({sym}_{k})",
+                    on=f"{n_args} arguments of shape (m,) = ({m},)",
+                    want=(m,), want_text=f"(m,) = ({m},)", params=p,
+                )  # fmt: skip
 
     def inverse_residuals(self, x: Array, u: Array, params: Any = None) -> Array:
         """Relative error of h_k(x_1..x_k, f̄_k(x_1..x_{k+1})) against x_{k+1}, k = 1..r. -> (r,).

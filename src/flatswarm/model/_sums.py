@@ -16,15 +16,10 @@ import jax.numpy as jnp
 
 from .._types import Array, JointState
 from ..neighbours._cells import Neighbours, all_others
-from ._signature import params_or_empty
+from ._signature import params_or_empty, slice_params
 
 if TYPE_CHECKING:
     from ._coupling import Coupling
-
-
-def _take(P: Any, i: Array) -> Any:
-    """Subsystem i's slice of a parameter pytree with a leading N axis ({} without any)."""
-    return jax.tree_util.tree_map(lambda a: a[i], params_or_empty(P))
 
 
 def pair_value(cpl: Coupling, xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
@@ -71,7 +66,7 @@ def over(
     """``fn(x_j, x_i, p_j, p_i)`` on every padded candidate: (N, K, ...), by gathers."""
     Pn = params_or_empty(P)
     Xj = X[nb.idx]
-    Pj = jax.tree_util.tree_map(lambda a: a[nb.idx], Pn)
+    Pj = slice_params(Pn, nb.idx)
     inner = jax.vmap(fn, in_axes=(0, None, 0, None))
     return jax.vmap(inner)(Xj, X, Pj, Pn)
 
@@ -87,9 +82,9 @@ def rows_sum(
     """Δ of the given rows (B,) (None: all) from their padded candidates idx, mask (B, K)."""
     Pn = params_or_empty(P)
     Xj = gather_others(cpl, X, idx)
-    Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+    Pj = slice_params(Pn, idx)
     Xi = X if rows is None else X[rows]
-    Pi = Pn if rows is None else jax.tree_util.tree_map(lambda a: a[rows], Pn)
+    Pi = Pn if rows is None else slice_params(Pn, rows)
     inner = jax.vmap(partial(pair_value, cpl), in_axes=(0, None, 0, None))
     terms = jax.vmap(inner)(Xj, Xi, Pj, Pi)
     return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
@@ -125,8 +120,8 @@ def neighbour_delta(cpl: Coupling, X: JointState, nb: Neighbours, P: Any = None)
         return neighbour_sum(cpl, X, nb, P)
     N = X.shape[0]
     Pn = params_or_empty(P)
-    Ps = jax.tree_util.tree_map(lambda a: a[nb.src], Pn)
-    Pd = jax.tree_util.tree_map(lambda a: a[nb.dst], Pn)
+    Ps = slice_params(Pn, nb.src)
+    Pd = slice_params(Pn, nb.dst)
     terms = jax.vmap(partial(pair_value, cpl))(gather_others(cpl, X, nb.src), X[nb.dst], Ps, Pd)
     # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
     rows = list(cpl.orders(X.shape[1]))
@@ -214,7 +209,7 @@ def masked_row(
         return neighbour_row(cpl, X, i, nb.idx[i], nb.mask[i] & mask[nb.idx[i]], P)
     N = X.shape[0]
     Pn = params_or_empty(P)
-    xi, pi = X[i], _take(Pn, i)
+    xi, pi = X[i], slice_params(Pn, i)
     terms = jax.vmap(lambda xj, pj: pair_value(cpl, xj, xi, pj, pi))(X, Pn)
     use = mask & (jnp.arange(N) != i)
     return jnp.sum(jnp.where(use[:, None, None], terms, 0.0), axis=0)
@@ -239,8 +234,8 @@ def neighbour_row(
 ) -> Array:
     """Δ^i from i's padded candidates ``idx`` (K,) and ``mask`` (K,) alone: O(K)."""
     Pn = params_or_empty(P)
-    xi, pi = X[i], _take(Pn, i)
-    Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+    xi, pi = X[i], slice_params(Pn, i)
+    Pj = slice_params(Pn, idx)
     terms = jax.vmap(lambda xj, pj: pair_value(cpl, xj, xi, pj, pi))(gather_others(cpl, X, idx), Pj)
     return jnp.sum(jnp.where(mask[:, None, None], terms, 0.0), axis=0)
 
@@ -273,7 +268,7 @@ def adjacency_pure(cpl: Coupling, X: JointState, P: Any = None) -> Array:
 
 
 def in_domain(cpl: Coupling, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
-    """(N,) bool: ``domain(X)`` and ``pair_domain`` over the candidates; jittable."""
+    """(N,) bool: ``domain(X, P)`` and ``pair_domain`` over the candidates; jittable."""
     ok = jnp.ones(X.shape[0], bool)
     if cpl.domain is not None:
         ok = ok & jnp.asarray(cpl.domain(X, params_or_empty(P)))

@@ -14,12 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FlatswarmError, ShapeError, StructureError
+from .._errors import FlatswarmError, StructureError
 from .._types import Array
 from . import _jetcompat, _structure, _sums
 from ._coupling import Coupling
 from ._flatmap import build_flat_to_state, build_state_to_flat
-from ._signature import params_or_empty
+from ._signature import params_or_empty, slice_params, trace_shape
 
 if TYPE_CHECKING:
     from ._network import Network
@@ -32,19 +32,6 @@ SAMPLED_ROWS = 16
 PROBE_STATES = 3
 
 
-def _missing_key(cpl: Coupling, form: str, exc: KeyError, P: Any) -> str:
-    P = params_or_empty(P)
-    keys = sorted(P) if isinstance(P, dict) else type(P).__name__
-    return (
-        f"{cpl.name}: {form} reads params[{exc.args[0]!r}], which the network's parameters do "
-        f"not have (keys: {keys}); pass Network(params=...) with one value per subsystem"
-    )
-
-
-def _slice(P: Any, i: int | Array) -> Any:
-    return None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
-
-
 def validate(net: Network, P: Any) -> tuple[Coupling | None, tuple[str, ...]]:
     """Every construction-time probe in one compiled call (see :class:`Network`).
 
@@ -52,7 +39,7 @@ def validate(net: Network, P: Any) -> tuple[Coupling | None, tuple[str, ...]]:
     """
     sub, cpl, n = net.subsystem, net.coupling, int(net.n)
     r, m = sub.relative_degree, sub.block_dim
-    sub.check_shapes(_slice(P, 0))
+    sub.check_shapes(slice_params(P, 0))
     who = np.unique(np.linspace(0, n - 1, min(n, 4)).round().astype(int))
     rows: np.ndarray | None = None
     if cpl is not None:
@@ -66,10 +53,10 @@ def validate(net: Network, P: Any) -> tuple[Coupling | None, tuple[str, ...]]:
 
     def bundle(key: Array, P: Any) -> dict[str, Array]:
         k_inv, k_states = jax.random.split(key)
-        xs, us = jax.vmap(lambda k: sub.sample(k, _slice(P, 0)))(
+        xs, us = jax.vmap(lambda k: sub.sample(k, slice_params(P, 0)))(
             jax.random.split(k_inv, PROBE_STATES)
         )
-        Pw = _slice(P, jnp.asarray(who))
+        Pw = slice_params(P, jnp.asarray(who))
         per_point = jax.vmap(sub.inverse_residuals, in_axes=(0, 0, None))
         if Pw is None:
             out = {"inv": per_point(xs, us, None)[None]}
@@ -118,42 +105,25 @@ def validate(net: Network, P: Any) -> tuple[Coupling | None, tuple[str, ...]]:
 
 
 def check_coupling_shape(net: Network, cpl: Coupling, P: Any) -> None:
-    X = jax.ShapeDtypeStruct(net.state_shape, jnp.float64)
+    """Trace ``pair`` (if any) and Δ abstractly; raise naming the map that fails."""
+    owner, hint = "the network's", "; pass Network(params=...) with one value per subsystem"
     if cpl.is_pairwise:
         x = jax.ShapeDtypeStruct((net.r, net.m), jnp.float64)
-        p0 = _slice(P, 0)
-        try:
-            out = jax.eval_shape(lambda a, b: _sums.pair_value(cpl, a, b, p0, p0), x, x)
-        except KeyError as exc:
-            raise ShapeError(_missing_key(cpl, "pair(x_j, x_i, p_j, p_i)", exc, p0)) from None
-        except (TypeError, ValueError, IndexError) as exc:
-            msg = " ".join(str(exc).split())[:200]
-            raise ShapeError(
-                f"{cpl.name}: pair(x_j, x_i, p_j, p_i) fails on x of shape (r, m) = "
-                f"{(net.r, net.m)}"
-                f": {type(exc).__name__}: {msg}"
-            ) from None
-        if getattr(out, "shape", None) != (net.r, net.m):
-            raise ShapeError(
-                f"{cpl.name}: pair(x_j, x_i, p_j, p_i) must return shape (r, m) = "
-                f"{(net.r, net.m)}, "
-                f"got {getattr(out, 'shape', type(out).__name__)}"
-            )
-    try:
-        out = jax.eval_shape(lambda X: cpl.eval(X, P), X)
-    except KeyError as exc:
-        raise ShapeError(_missing_key(cpl, "delta(X, P)", exc, P)) from None
-    except (TypeError, ValueError, IndexError) as exc:
-        msg = " ".join(str(exc).split())[:200]
-        raise ShapeError(
-            f"{cpl.name}: delta(X, P) fails on X of shape (N, r, m) = {net.state_shape}: "
-            f"{type(exc).__name__}: {msg}"
-        ) from None
-    if getattr(out, "shape", None) != net.state_shape:
-        raise ShapeError(
-            f"{cpl.name}: delta(X, P) must return shape (N, r, m) = {net.state_shape}, "
-            f"got {getattr(out, 'shape', type(out).__name__)}"
-        )
+        p0 = slice_params(P, 0)
+        trace_shape(
+            lambda a, b: _sums.pair_value(cpl, a, b, p0, p0), (x, x),
+            what=f"{cpl.name}: pair(x_j, x_i, p_j, p_i)",
+            on=f"x of shape (r, m) = {(net.r, net.m)}",
+            want=(net.r, net.m), want_text=f"(r, m) = {(net.r, net.m)}",
+            params=p0, owner=owner, hint=hint,
+        )  # fmt: skip
+    X = jax.ShapeDtypeStruct(net.state_shape, jnp.float64)
+    trace_shape(
+        lambda X: cpl.eval(X, P), (X,), what=f"{cpl.name}: delta(X, P)",
+        on=f"X of shape (N, r, m) = {net.state_shape}",
+        want=net.state_shape, want_text=f"(N, r, m) = {net.state_shape}",
+        params=P, owner=owner, hint=hint,
+    )  # fmt: skip
 
 
 def probe_states(net: Network, key: Array, cpl: Coupling) -> Array:
@@ -188,8 +158,8 @@ def probe_jet(net: Network, cpl: Coupling | None, P: Any) -> None:
 def name_jet_culprit(net: Network, cpl: Coupling | None, P: Any) -> None:
     """Probe each map alone, vmapped over two subsystems as the flat map runs it."""
     sub, r = net.subsystem, net.r
-    p2 = _slice(P, jnp.asarray([0, 0]))
-    x, u = sub.sample(jax.random.PRNGKey(net.seed), _slice(P, 0))
+    p2 = slice_params(P, jnp.asarray([0, 0]))
+    x, u = sub.sample(jax.random.PRNGKey(net.seed), slice_params(P, 0))
     blocks = [jnp.stack([x[k], x[k]]) for k in range(r)] + [jnp.stack([u, u])]
     axes = None if p2 is None else 0
 
