@@ -18,24 +18,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import FlatswarmError, ShapeError, StructureError
+from .._errors import ShapeError
 from .._types import Array, FlatState, JointInput, VirtualInput
-from ..model import _edges, _graph, _sums
 from ..model._coupling import Coupling
 from ..model._network import Network
-from ..model._signature import slice_params
 from ..neighbours._cells import (
     CellList,
     NeighbourCache,
     Neighbours,
-    all_others,
     cache_init,
     cache_update,
 )
+from . import _members
 from ._disturbance import DisturbanceObserver, DisturbanceState
 from ._gain import as_gain
 from ._interface import AbstractController, AgentView, ControllerState, ReferenceValue
 from ._measurement import AbstractMeasurement, ModelBased, Observation
+
+
+def _measurement(model: Network, meas: AbstractMeasurement | None) -> AbstractMeasurement:
+    """The measurement in use: ``ModelBased()`` by default; a coupling alone given as its model
+    measures on the controller's own subsystems and parameters."""
+    meas = meas if meas is not None else ModelBased()
+    if not isinstance(meas, AbstractMeasurement):
+        raise ShapeError("measurement must be an AbstractMeasurement (ModelBased(), ...)")
+    if isinstance(meas, ModelBased) and isinstance(meas.model, Coupling):
+        m = model
+        bound = Network(m.subsystem, m.n, meas.model, params=m.params, validate=m.validate,
+                        guard=m.guard, seed=m.seed)  # fmt: skip
+        meas = replace(meas, model=bound)
+    return meas
+
+
+def _disturbance_init(do: DisturbanceObserver, Z: FlatState, q: int, dt: float) -> DisturbanceState:
+    """The disturbance observer's first state, from the measured flat state Z (N, r, m)."""
+    gains = do.design(Z.shape[1], q, float(dt))
+    xi = jax.vmap(lambda z: do.agent_init(z, q))(Z)
+    return DisturbanceState(xi, jnp.zeros(Z.shape[0]), gains)
 
 
 @dataclass(frozen=True)
@@ -77,16 +96,7 @@ class FlatnessController(AbstractController):
         if not isinstance(self.model, Network):
             raise ShapeError("model must be a flatswarm Network")
         object.__setattr__(self, "K", as_gain(self.gain, self.model.r, self.model.m))
-        meas = self.measurement if self.measurement is not None else ModelBased()
-        if not isinstance(meas, AbstractMeasurement):
-            raise ShapeError("measurement must be an AbstractMeasurement (ModelBased(), ...)")
-        if isinstance(meas, ModelBased) and isinstance(meas.model, Coupling):
-            # A coupling alone measures on this controller's own subsystems and parameters.
-            m = self.model
-            bound = Network(m.subsystem, m.n, meas.model, params=m.params, validate=m.validate,
-                            guard=m.guard, seed=m.seed)  # fmt: skip
-            meas = replace(meas, model=bound)
-        object.__setattr__(self, "measurement", meas)
+        object.__setattr__(self, "measurement", _measurement(self.model, self.measurement))
         if self.disturbance is not None and not isinstance(self.disturbance, DisturbanceObserver):
             raise ShapeError(
                 "disturbance must be a DisturbanceObserver (or None), got "
@@ -95,19 +105,8 @@ class FlatnessController(AbstractController):
         f2s, s2f, _ = self.model.maps()
         self._fns["f2s"] = f2s
         self._fns["s2f"] = s2f
-        cpl = self.model.coupling
-        if self.per_agent and cpl is not None:
-            if not cpl.is_pairwise:
-                raise StructureError(
-                    "per_agent=True needs a pairwise coupling (Coupling(pair=...)), so that a "
-                    f"vehicle can sum the effects of its own neighbours; '{cpl.name}' is dense"
-                )
-            if cpl.neighbours is not None and not _graph.one_hop(cpl, self.model.r):
-                raise StructureError(
-                    f"per_agent=True with neighbour lists needs one-hop communication sets, but "
-                    f"{cpl.name} ({cpl.structure}, reads={dict(cpl.reads or {})}) needs more; "
-                    "use per_agent=False (the same numbers) or an all-pairs model"
-                )
+        if self.per_agent:
+            _members.check_per_agent(self.model)
 
     # -- whole network --------------------------------------------------------------------
     @property
@@ -175,11 +174,8 @@ class FlatnessController(AbstractController):
         meas = self.meas.init(obs, lambda X: self.flat_map(X, nb), dt)
         dist = None
         if self.disturbance is not None:
-            q = self.disturbance_measured
-            gains = self.disturbance.design(self.model.r, q, float(dt))
             Z = self.meas.flat_state(meas, obs, lambda X: self.flat_map(X, nb))
-            xi = jax.vmap(lambda z: self.disturbance.agent_init(z, q))(Z)  # type: ignore[union-attr]
-            dist = DisturbanceState(xi, jnp.zeros(Z.shape[0]), gains)
+            dist = _disturbance_init(self.disturbance, Z, self.disturbance_measured, dt)
         return ControllerState(meas, jnp.asarray(dt, float), cache, dist)
 
     def virtual_inputs(
@@ -251,20 +247,7 @@ class FlatnessController(AbstractController):
         one on a declared graph, without one-hop sets: everyone (a superset, exact for
         :meth:`agent_input`).
         """
-        cpl, P, N = self.model.coupling, self.model.params, self.model.n
-        own = jnp.arange(N, dtype=jnp.int32)[:, None]
-        if cpl is None:
-            return own, jnp.ones((N, 1), bool)
-        struct = _sums.structure_of(cpl, X, nb)
-        one_hop = _graph.one_hop(cpl, self.model.r)
-        if cpl.edges is not None and not one_hop:
-            struct = all_others(N)
-        if one_hop:
-            edges = _sums.edges(cpl, X, struct, P)
-        else:
-            edges = struct.mask
-        ids = jnp.concatenate([own, struct.idx.astype(jnp.int32)], axis=1)
-        return ids, jnp.concatenate([jnp.ones((N, 1), bool), edges], axis=1)
+        return _members.members(self.model, X, nb)
 
     def agent_inputs(
         self, X: Array, Z: FlatState, V: VirtualInput, nb: Neighbours | None = None
@@ -280,25 +263,7 @@ class FlatnessController(AbstractController):
         beyond ``BITSET_MAX_N``), ``valid`` (N,) bool and ``comm_over`` (a padded set of more than
         ``SET_CAPACITY`` was cut) at X, on the model's neighbour lists ``nb``; with a list, also
         ``lists_overflow`` (``nb`` dropped a candidate: a capacity was too small)."""
-        cpl, P, N = self.model.coupling, self.model.params, self.model.n
-        if cpl is None:
-            return {"comm": jnp.zeros(N, jnp.int32), "valid": jnp.ones(N, bool)}
-        lists = {}
-        if nb is not None and cpl.neighbours is not None:
-            lists = {"lists_overflow": cpl.neighbours.overflow(nb)}
-        valid = _sums.order_ok(cpl, X, nb, P)
-        unknown = jnp.full(N, -1, jnp.int32)  # -1: not counted (reported as unknown)
-        if not cpl.is_pairwise:
-            return {"comm": unknown, "valid": valid, **lists}
-        if cpl.structure == "lower" and N > _graph.BITSET_MAX_N:
-            return {"comm": unknown, "valid": valid, **lists}
-        struct = _sums.structure_of(cpl, X, nb)
-        perm = None if cpl.order is None else cpl.permutation(X[:, 0], P)
-        sizes, over = _graph.information_set_sizes(
-            struct.idx, _sums.edges(cpl, X, struct, P), self.model.r, cpl.read_map(self.model.r),
-            cpl.structure, perm,
-        )  # fmt: skip
-        return {"comm": sizes - 1, "valid": valid, "comm_over": over, **lists}
+        return _members.comm_info(self.model, X, nb)
 
     # -- one agent ------------------------------------------------------------------------
     def agent_virtual_input(self, z: Array, z_ref: Array, v_ref: Array) -> Array:
@@ -320,34 +285,6 @@ class FlatnessController(AbstractController):
         dt = gains.dt
         return v, (do.agent_predict(xf, v, gains), age + dt)
 
-    def _local(
-        self, view: AgentView
-    ) -> tuple[Array, Array, Array, Array, Any, Array, Neighbours | None]:
-        cpl = self.model.coupling
-        if cpl is not None and not cpl.is_pairwise:
-            raise StructureError(
-                f"per-agent evaluation needs a pairwise coupling (Coupling(pair=...)), so that a "
-                f"vehicle can sum the effects of its own neighbours; '{cpl.name}' is dense"
-            )
-        ids = jnp.asarray(view.ids)
-        mask = jnp.asarray(view.mask, bool)
-        own = jnp.asarray(view.agent)
-        big = jnp.iinfo(ids.dtype).max
-        # Members in the global (acyclic) order, padding last; padding carries the agent's own
-        # data, which is valid for the subsystem, and is masked out of every coupling sum.
-        order = jnp.argsort(jnp.where(mask, ids, big))
-        ids, mask = ids[order], mask[order]
-        slot = jnp.argmax(mask & (ids == own))
-        z = jnp.asarray(view.z)[order]
-        v = jnp.asarray(view.v)[order]
-        z = jnp.where(mask[:, None, None], z, z[slot])
-        v = jnp.where(mask[:, None], v, v[slot])
-        P = slice_params(self.model.params, jnp.where(mask, ids, own))
-        nb = None  # a declared graph's in-edges among the members, by slot
-        if cpl is not None and cpl.edges is not None:
-            nb = _edges.local_neighbours(cpl.static_lists(self.model.n), ids, mask)  # type: ignore[arg-type]
-        return z, v, mask, slot, P, ids, nb
-
     def agent_input(self, view: AgentView) -> Array:
         """u^i = Ψ^i from the members' (z^j, v^j) alone, (m,).
 
@@ -355,9 +292,9 @@ class FlatnessController(AbstractController):
         lower-triangular model, in-neighbours for the cut-off model). Pure; jit it once
         (:meth:`jitted_agent_input`) and call it with any membership of the same capacity.
         """
-        z, v, mask, slot, P, _, nb = self._local(view)
-        _, U = self._fns["f2s"](z, v, P, mask if self.model.coupling is not None else None, nb)
-        return U[slot]
+        loc = _members.local(self.model, view)
+        mask = loc.mask if self.model.coupling is not None else None
+        return self._fns["f2s"](loc.z, loc.v, loc.P, mask, loc.nb)[1][loc.slot]
 
     def agent_flat_state(self, view: AgentView) -> Array:
         """z^i = Λ^i of the model from the members' physical states ``view.z`` alone, (r, m).
@@ -365,9 +302,9 @@ class FlatnessController(AbstractController):
         The model-based measurement of one vehicle: the members must include every subsystem
         that Λ^i reads (e.g. its ancestors under exact downwash).
         """
-        x, _, mask, slot, P, _, nb = self._local(view._replace(v=jnp.zeros(view.z.shape[::2])))
-        Z, _ = self._fns["s2f"](x, None, P, mask if self.model.coupling is not None else None, nb)
-        return Z[slot]
+        loc = _members.local(self.model, view._replace(v=jnp.zeros(view.z.shape[::2])))
+        mask = loc.mask if self.model.coupling is not None else None
+        return self._fns["s2f"](loc.z, None, loc.P, mask, loc.nb)[0][loc.slot]
 
     def jitted_agent_input(self) -> Callable[[AgentView], Array]:
         """:meth:`agent_input`, compiled once per capacity K (kept on this controller)."""
@@ -379,32 +316,4 @@ class FlatnessController(AbstractController):
         self, i: int, members: list[int] | np.ndarray, Z: Array, V: Array, capacity: int
     ) -> AgentView:
         """Agent i's padded view of (Z, V) for the given members (numpy helper, outside jit)."""
-        n, r, m = self.model.state_shape
-        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < n:
-            raise ShapeError(f"agent i must be an index in 0..{n - 1}, got {i!r}")
-        members = [int(j) for j in members]
-        bad = [j for j in members if not 0 <= j < n]
-        if bad:
-            raise ShapeError(f"members of agent {i} must be indices in 0..{n - 1}, got {bad[0]}")
-        Zn, Vn = np.asarray(Z), np.asarray(V)
-        if Zn.shape[1:] not in ((r, m),) or Zn.shape[0] != n:
-            raise ShapeError(f"Z must have shape (N, r, m) = {(n, r, m)}, got {Zn.shape}")
-        if Vn.shape != (n, m):
-            raise ShapeError(f"V must have shape (N, m) = {(n, m)}, got {Vn.shape}")
-        if i not in members:
-            members = [i, *members]
-        if len(members) > capacity:
-            raise FlatswarmError(
-                f"agent {i} has {len(members)} members but the capacity is {capacity}; "
-                f"use a capacity of at least {len(members)}"
-            )
-        pad = capacity - len(members)
-        ids = np.array(members + [i] * pad, dtype=np.int32)
-        mask = np.array([True] * len(members) + [False] * pad)
-        return AgentView(
-            agent=jnp.asarray(i, jnp.int32),
-            ids=jnp.asarray(ids),
-            mask=jnp.asarray(mask),
-            z=jnp.asarray(Zn[ids]),
-            v=jnp.asarray(Vn[ids]),
-        )
+        return _members.pack_view(self.model, i, members, Z, V, capacity)
