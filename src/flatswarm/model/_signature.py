@@ -60,12 +60,11 @@ def trace_shape(
     args: tuple[Any, ...],
     *,
     what: str,
-    on: str,
     want: tuple[int, ...],
-    want_text: str,
+    fails: Callable[[str], str],
+    wrong: Callable[[str], str],
     params: Any,
-    owner: str = "the",
-    hint: str = "",
+    network: bool = False,
 ) -> None:
     """Trace a user map abstractly (no compile) and raise one :class:`ShapeError` naming it.
 
@@ -73,10 +72,11 @@ def trace_shape(
         fn: the map, called as ``fn(*args)`` under ``jax.eval_shape``.
         args: its arguments (``jax.ShapeDtypeStruct``s or arrays).
         what: the map in the message, e.g. ``"spring: pair(x_j, x_i, p_j, p_i)"``.
-        on: what it was traced on, e.g. ``"x of shape (r, m) = (2, 1)"``.
-        want: the shape it must return; want_text: that shape in the message.
+        want: the shape it must return.
+        fails: the message when tracing raises, given ``"<Error>: <text>"``.
+        wrong: the message when it returns another shape, given that shape.
         params: the parameters it was given (their keys are listed when one is missing).
-        owner: whose parameters, e.g. ``"the network's"``; hint: advice after the keys.
+        network: the parameters are the network's (the message then says how to pass them).
     """
     import jax
 
@@ -85,14 +85,17 @@ def trace_shape(
     except KeyError as exc:
         p = params_or_empty(params)
         keys = sorted(p) if isinstance(p, dict) else type(p).__name__
-        raise ShapeError(
-            f"{what} reads params[{exc.args[0]!r}], which {owner} parameters do not have "
-            f"(keys: {keys}){hint}"
-        ) from None
+        key = exc.args[0]
+        if network:
+            msg = (
+                f"{what} reads params[{key!r}], which the network's parameters do not have "
+                f"(keys: {keys}); pass Network(params=...) with one value per subsystem"
+            )
+        else:
+            msg = f"{what} reads params[{key!r}], which the parameters do not have (keys: {keys})"
+        raise ShapeError(msg) from None
     except (TypeError, ValueError, IndexError) as exc:
-        msg = " ".join(str(exc).split())[:200]
-        raise ShapeError(f"{what} fails on {on}: {type(exc).__name__}: {msg}") from None
+        text = " ".join(str(exc).split())[:200]
+        raise ShapeError(fails(f"{type(exc).__name__}: {text}")) from None
     if getattr(out, "shape", None) != want:
-        raise ShapeError(
-            f"{what} must return shape {want_text}, got {getattr(out, 'shape', type(out).__name__)}"
-        )
+        raise ShapeError(wrong(str(getattr(out, "shape", type(out).__name__))))

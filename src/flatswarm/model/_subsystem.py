@@ -180,11 +180,17 @@ class PureFeedbackSystem:
         for k in range(1, r + 1):
             for label, fn, n_args in (("dynamics", self.f, k + 1), ("inverses", self.h, k + 1)):
                 sym = "f̄" if label == "dynamics" else "h"
+                what, n = f"{self.name}: {label}[{k - 1}] ({sym}_{k})", n_args
+
+                def fails(e: str, what: str = what, n: int = n) -> str:
+                    return f"{what} fails on {n} arguments of shape (m,) = ({m},): {e}"
+
+                def wrong(got: str, what: str = what) -> str:
+                    return f"{what} must return shape (m,) = ({m},), got {got}"
+
                 trace_shape(
                     lambda *b, fn=fn, k=k: fn(k, *b, params=p), (blk,) * n_args,
-                    what=f"{self.name}: {label}[{k - 1}] ({sym}_{k})",
-                    on=f"{n_args} arguments of shape (m,) = ({m},)",
-                    want=(m,), want_text=f"(m,) = ({m},)", params=p,
+                    what=what, want=(m,), params=p, fails=fails, wrong=wrong,
                 )  # fmt: skip
 
     def inverse_residuals(self, x: Array, u: Array, params: Any = None) -> Array:

@@ -106,23 +106,24 @@ def validate(net: Network, P: Any) -> tuple[Coupling | None, tuple[str, ...]]:
 
 def check_coupling_shape(net: Network, cpl: Coupling, P: Any) -> None:
     """Trace ``pair`` (if any) and Δ abstractly; raise naming the map that fails."""
-    owner, hint = "the network's", "; pass Network(params=...) with one value per subsystem"
+    rm, shape = (net.r, net.m), net.state_shape
     if cpl.is_pairwise:
-        x = jax.ShapeDtypeStruct((net.r, net.m), jnp.float64)
+        x = jax.ShapeDtypeStruct(rm, jnp.float64)
         p0 = slice_params(P, 0)
         trace_shape(
             lambda a, b: _sums.pair_value(cpl, a, b, p0, p0), (x, x),
-            what=f"{cpl.name}: pair(x_j, x_i, p_j, p_i)",
-            on=f"x of shape (r, m) = {(net.r, net.m)}",
-            want=(net.r, net.m), want_text=f"(r, m) = {(net.r, net.m)}",
-            params=p0, owner=owner, hint=hint,
+            what=f"{cpl.name}: pair(x_j, x_i, p_j, p_i)", want=rm, params=p0, network=True,
+            fails=lambda e: f"{cpl.name}: pair(x_j, x_i, p_j, p_i) fails on x of shape (r, m) = "
+            f"{rm}: {e}",
+            wrong=lambda got: f"{cpl.name}: pair(x_j, x_i, p_j, p_i) must return shape (r, m) = "
+            f"{rm}, got {got}",
         )  # fmt: skip
-    X = jax.ShapeDtypeStruct(net.state_shape, jnp.float64)
     trace_shape(
-        lambda X: cpl.eval(X, P), (X,), what=f"{cpl.name}: delta(X, P)",
-        on=f"X of shape (N, r, m) = {net.state_shape}",
-        want=net.state_shape, want_text=f"(N, r, m) = {net.state_shape}",
-        params=P, owner=owner, hint=hint,
+        lambda X: cpl.eval(X, P), (jax.ShapeDtypeStruct(shape, jnp.float64),),
+        what=f"{cpl.name}: delta(X, P)", want=shape, params=P, network=True,
+        fails=lambda e: f"{cpl.name}: delta(X, P) fails on X of shape (N, r, m) = {shape}: {e}",
+        wrong=lambda got: f"{cpl.name}: delta(X, P) must return shape (N, r, m) = {shape}, "
+        f"got {got}",
     )  # fmt: skip
 
 
