@@ -177,16 +177,23 @@ class PureFeedbackSystem:
         r, m = self.relative_degree, self.block_dim
         p = self.params if params is None else params
         blk = jax.ShapeDtypeStruct((m,), jnp.float64)
+        name = self.name
         for k in range(1, r + 1):
             for label, fn, n_args in (("dynamics", self.f, k + 1), ("inverses", self.h, k + 1)):
                 sym = "f̄" if label == "dynamics" else "h"
-                what, n = f"{self.name}: {label}[{k - 1}] ({sym}_{k})", n_args
+                what = f"{name}: {label}[{k - 1}] ({sym}_{k})"
 
-                def fails(e: str, what: str = what, n: int = n) -> str:
-                    return f"{what} fails on {n} arguments of shape (m,) = ({m},): {e}"
+                def fails(e: str, label: str = label, sym: str = sym, k: int = k) -> str:
+                    return (
+                        f"{name}: {label}[{k - 1}] ({sym}_{k}) fails on {k + 1} arguments "
+                        f"of shape (m,) = ({m},): {e}"
+                    )
 
-                def wrong(got: str, what: str = what) -> str:
-                    return f"{what} must return shape (m,) = ({m},), got {got}"
+                def wrong(got: str, label: str = label, sym: str = sym, k: int = k) -> str:
+                    return (
+                        f"{name}: {label}[{k - 1}] ({sym}_{k}) must return shape (m,) = "
+                        f"({m},), got {got}"
+                    )
 
                 trace_shape(
                     lambda *b, fn=fn, k=k: fn(k, *b, params=p), (blk,) * n_args,
