@@ -36,9 +36,16 @@ from ._interface import AbstractController, AgentView, ControllerState, Referenc
 from ._measurement import AbstractMeasurement, ModelBased, Observation
 
 
-def _measurement(model: Network, meas: AbstractMeasurement | None) -> AbstractMeasurement:
+def _measurement(
+    model: Network, meas: AbstractMeasurement | None, disturbance: Any
+) -> AbstractMeasurement:
     """The measurement in use: ``ModelBased()`` by default; a coupling alone given as its model
-    measures on the controller's own subsystems and parameters."""
+    measures on the controller's own subsystems and parameters. Checks the disturbance
+    observer's type too."""
+    if disturbance is not None and not isinstance(disturbance, DisturbanceObserver):
+        raise ShapeError(
+            f"disturbance must be a DisturbanceObserver (or None), got {type(disturbance).__name__}"
+        )
     meas = meas if meas is not None else ModelBased()
     if not isinstance(meas, AbstractMeasurement):
         raise ShapeError("measurement must be an AbstractMeasurement (ModelBased(), ...)")
@@ -71,8 +78,9 @@ class FlatnessController(AbstractController):
         per_agent: evaluate u^i with the per-agent function :meth:`agent_input`, vmapped over
             the agents, each from the padded (z^j, v^j) of its own communication set: what N
             vehicle processes compute. Needs one-hop communication sets (a strongly
-            lower-triangular model reading positions, e.g. the approximate downwash) or an
-            all-pairs model (every agent then holds everyone). Default False: the whole-network
+            lower-triangular model reading positions, e.g. the approximate downwash), or an
+            all-pairs model or one on a declared graph (``edges``; every agent then holds
+            everyone). Default False: the whole-network
             Ψ, the same numbers (tested) at less cost.
         disturbance: None, or a :class:`DisturbanceObserver`: each agent estimates the matched
             disturbance d in y^(r) = v + d from what it measures and the v it applied, feeds
@@ -96,15 +104,9 @@ class FlatnessController(AbstractController):
         if not isinstance(self.model, Network):
             raise ShapeError("model must be a flatswarm Network")
         object.__setattr__(self, "K", as_gain(self.gain, self.model.r, self.model.m))
-        object.__setattr__(self, "measurement", _measurement(self.model, self.measurement))
-        if self.disturbance is not None and not isinstance(self.disturbance, DisturbanceObserver):
-            raise ShapeError(
-                "disturbance must be a DisturbanceObserver (or None), got "
-                f"{type(self.disturbance).__name__}"
-            )
-        f2s, s2f, _ = self.model.maps()
-        self._fns["f2s"] = f2s
-        self._fns["s2f"] = s2f
+        meas = _measurement(self.model, self.measurement, self.disturbance)
+        object.__setattr__(self, "measurement", meas)
+        self._fns["f2s"], self._fns["s2f"], _ = self.model.maps()
         if self.per_agent:
             _members.check_per_agent(self.model)
 
@@ -128,15 +130,13 @@ class FlatnessController(AbstractController):
     @property
     def message_bytes(self) -> int:
         """One (z^j, v^j) message: r·m + m float64 values, plus sender id and tick (int32)."""
-        if self.model.coupling is None:
-            return 0
         r, m = self.model.r, self.model.m
-        return 8 * (r * m + m) + 8
+        return 0 if self.model.coupling is None else 8 * (r * m + m) + 8
 
     def neighbour_lists(self) -> dict[str, CellList]:
         """``{"model": CellList}`` when the model's coupling sums over neighbour lists."""
-        cpl = self.model.coupling
-        return {} if cpl is None or cpl.neighbours is None else {"model": cpl.neighbours}
+        cells = None if self.model.coupling is None else self.model.coupling.neighbours
+        return {} if cells is None else {"model": cells}
 
     def list_stats(self, state: ControllerState) -> dict[str, Array]:
         """``{"model": state.neighbours.stats}`` when the model keeps a list."""
@@ -145,8 +145,7 @@ class FlatnessController(AbstractController):
     @property
     def model_name(self) -> str | None:
         """The model's coupling name (None: an uncoupled model)."""
-        cpl = self.model.coupling
-        return None if cpl is None else cpl.name
+        return None if self.model.coupling is None else self.model.coupling.name
 
     @property
     def state_shape(self) -> tuple[int, int, int]:
@@ -156,9 +155,8 @@ class FlatnessController(AbstractController):
     @property
     def disturbance_measured(self) -> int:
         """q: the flat derivatives the disturbance observer reads (0: no observer)."""
-        if self.disturbance is None:
-            return 0
-        return self.disturbance.measured_orders(self.model.r, self.meas)
+        do = self.disturbance
+        return 0 if do is None else do.measured_orders(self.model.r, self.meas)
 
     def init(self, obs: Observation, dt: float) -> ControllerState:
         """Initial state (the measurement's, and the disturbance observer's); checks that both
