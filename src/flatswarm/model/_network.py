@@ -74,10 +74,6 @@ def broadcast_params(sub: PureFeedbackSystem, n: int, params: Any) -> Any:
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
-def _slice(P: Any, i: int | Array) -> Any:
-    return None if P is None else jax.tree_util.tree_map(lambda a: a[i], P)
-
-
 @dataclass(frozen=True)
 class Network:
     """N pure-feedback subsystems coupled by Δ (Theorems 1–2).
@@ -117,13 +113,8 @@ class Network:
     _maps: dict[str, Callable[..., Any]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
-            raise ShapeError(f"n (number of subsystems) must be an integer >= 1, got {self.n!r}")
         sub, cpl = self.subsystem, self.coupling
-        if not isinstance(sub, PureFeedbackSystem):
-            raise ShapeError("subsystem must be a PureFeedbackSystem")
-        if cpl is not None and not isinstance(cpl, Coupling):
-            raise ShapeError("coupling must be a Coupling or None")
+        _validation.check_parts(sub, self.n, cpl)
         P = broadcast_params(sub, int(self.n), self.params)
         object.__setattr__(self, "params", P)
         if self.validate:

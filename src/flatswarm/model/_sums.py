@@ -16,15 +16,10 @@ import jax.numpy as jnp
 
 from .._types import Array, JointState
 from ..neighbours._cells import Neighbours, all_others
-from ._signature import params_or_empty
+from ._signature import params_or_empty, slice_params
 
 if TYPE_CHECKING:
     from ._coupling import Coupling
-
-
-def _take(P: Any, i: Array) -> Any:
-    """Subsystem i's slice of a parameter pytree with a leading N axis ({} without any)."""
-    return jax.tree_util.tree_map(lambda a: a[i], params_or_empty(P))
 
 
 def pair_value(cpl: Coupling, xj: Array, xi: Array, pj: Any, pi: Any) -> Array:
@@ -54,9 +49,12 @@ def gather_others(cpl: Coupling, X: JointState, idx: Array) -> Array:
 
 
 def structure_of(cpl: Coupling, X: JointState, nb: Neighbours | None = None) -> Neighbours:
-    """The padded candidates that sums over j run on: ``nb``, a fresh list, or all pairs."""
+    """The padded candidates that sums over j run on: ``nb``, a fresh list, the declared
+    graph's constant lists, or all pairs."""
     if nb is not None:
         return nb
+    if cpl.edges is not None:
+        return cpl.static_lists(X.shape[0])  # type: ignore[return-value]
     if cpl.neighbours is not None:
         return cpl.neighbours(jax.lax.stop_gradient(X[:, 0]))
     return all_others(X.shape[0])
@@ -68,7 +66,7 @@ def over(
     """``fn(x_j, x_i, p_j, p_i)`` on every padded candidate: (N, K, ...), by gathers."""
     Pn = params_or_empty(P)
     Xj = X[nb.idx]
-    Pj = jax.tree_util.tree_map(lambda a: a[nb.idx], Pn)
+    Pj = slice_params(Pn, nb.idx)
     inner = jax.vmap(fn, in_axes=(0, None, 0, None))
     return jax.vmap(inner)(Xj, X, Pj, Pn)
 
@@ -84,9 +82,9 @@ def rows_sum(
     """Δ of the given rows (B,) (None: all) from their padded candidates idx, mask (B, K)."""
     Pn = params_or_empty(P)
     Xj = gather_others(cpl, X, idx)
-    Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+    Pj = slice_params(Pn, idx)
     Xi = X if rows is None else X[rows]
-    Pi = Pn if rows is None else jax.tree_util.tree_map(lambda a: a[rows], Pn)
+    Pi = Pn if rows is None else slice_params(Pn, rows)
     inner = jax.vmap(partial(pair_value, cpl), in_axes=(0, None, 0, None))
     terms = jax.vmap(inner)(Xj, Xi, Pj, Pi)
     return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
@@ -122,8 +120,8 @@ def neighbour_delta(cpl: Coupling, X: JointState, nb: Neighbours, P: Any = None)
         return neighbour_sum(cpl, X, nb, P)
     N = X.shape[0]
     Pn = params_or_empty(P)
-    Ps = jax.tree_util.tree_map(lambda a: a[nb.src], Pn)
-    Pd = jax.tree_util.tree_map(lambda a: a[nb.dst], Pn)
+    Ps = slice_params(Pn, nb.src)
+    Pd = slice_params(Pn, nb.dst)
     terms = jax.vmap(partial(pair_value, cpl))(gather_others(cpl, X, nb.src), X[nb.dst], Ps, Pd)
     # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
     rows = list(cpl.orders(X.shape[1]))
@@ -159,12 +157,23 @@ def order_ok(cpl: Coupling, X: JointState, nb: Neighbours | None = None, P: Any 
     return ~jnp.any(late, axis=1)
 
 
-def masked_delta(cpl: Coupling, X: JointState, mask: Array, P: Any = None) -> Array:
+def listed(cpl: Coupling) -> bool:
+    """True if the coupling's sums run on neighbour lists (a cell list's or a declared graph's)."""
+    return cpl.neighbours is not None or cpl.edges is not None
+
+
+def masked_delta(
+    cpl: Coupling, X: JointState, mask: Array, P: Any = None, nb: Neighbours | None = None
+) -> Array:
     """Δ of the sub-network of the subsystems with ``mask`` True (pairwise form only).
 
     Rows of masked-out subsystems are still computed (from the members' data) but never feed
-    a member, so padded slots cannot change what a member gets. -> (N, r, m).
+    a member, so padded slots cannot change what a member gets. With lists ``nb`` (in X's own
+    slots), or a declared graph, the sum runs on them. -> (N, r, m).
     """
+    if nb is not None or cpl.edges is not None:
+        nb = structure_of(cpl, X, nb)
+        return rows_sum(cpl, X, None, nb.idx, nb.mask & mask[nb.idx], P)
     N = X.shape[0]
     Pn = params_or_empty(P)
 
@@ -183,18 +192,24 @@ def evaluate(cpl: Coupling, X: JointState, P: Any = None, nb: Neighbours | None 
     differentiated.
     """
     if cpl.pair is not None:
-        if cpl.neighbours is not None or nb is not None:
+        if listed(cpl) or nb is not None:
             return neighbour_delta(cpl, X, structure_of(cpl, X, nb), P)
         return masked_delta(cpl, X, jnp.ones(X.shape[0], bool), P)
     assert cpl.delta is not None
     return cpl.delta(X, params_or_empty(P))
 
 
-def masked_row(cpl: Coupling, X: JointState, i: Array, mask: Array, P: Any = None) -> Array:
-    """Δ^i of the sub-network with ``mask`` True (pairwise form only), shape (r, m)."""
+def masked_row(
+    cpl: Coupling, X: JointState, i: Array, mask: Array, P: Any = None, nb: Neighbours | None = None
+) -> Array:
+    """Δ^i of the sub-network with ``mask`` True (pairwise form only), shape (r, m); on the
+    lists ``nb`` or the declared graph as :func:`masked_delta`."""
+    if nb is not None or cpl.edges is not None:
+        nb = structure_of(cpl, X, nb)
+        return neighbour_row(cpl, X, i, nb.idx[i], nb.mask[i] & mask[nb.idx[i]], P)
     N = X.shape[0]
     Pn = params_or_empty(P)
-    xi, pi = X[i], _take(Pn, i)
+    xi, pi = X[i], slice_params(Pn, i)
     terms = jax.vmap(lambda xj, pj: pair_value(cpl, xj, xi, pj, pi))(X, Pn)
     use = mask & (jnp.arange(N) != i)
     return jnp.sum(jnp.where(use[:, None, None], terms, 0.0), axis=0)
@@ -206,7 +221,7 @@ def evaluate_row(
     """Δ^i(X), shape (r, m): ``row`` if given, a sum over j for a pairwise coupling."""
     if cpl.row is not None:
         return cpl.row(X, i, params_or_empty(P))
-    if cpl.pair is not None and (cpl.neighbours is not None or nb is not None):
+    if cpl.pair is not None and (listed(cpl) or nb is not None):
         nb = structure_of(cpl, X, nb)
         return neighbour_row(cpl, X, i, nb.idx[i], nb.mask[i], P)
     if cpl.pair is not None:
@@ -219,8 +234,8 @@ def neighbour_row(
 ) -> Array:
     """Δ^i from i's padded candidates ``idx`` (K,) and ``mask`` (K,) alone: O(K)."""
     Pn = params_or_empty(P)
-    xi, pi = X[i], _take(Pn, i)
-    Pj = jax.tree_util.tree_map(lambda a: a[idx], Pn)
+    xi, pi = X[i], slice_params(Pn, i)
+    Pj = slice_params(Pn, idx)
     terms = jax.vmap(lambda xj, pj: pair_value(cpl, xj, xi, pj, pi))(gather_others(cpl, X, idx), Pj)
     return jnp.sum(jnp.where(mask[:, None, None], terms, 0.0), axis=0)
 
@@ -232,6 +247,9 @@ def adjacency_pure(cpl: Coupling, X: JointState, P: Any = None) -> Array:
         G = jnp.asarray(cpl.graph(X, params_or_empty(P)))
         if G.dtype != jnp.bool_:
             G = jnp.zeros((N, N), bool).at[G[:, 0], G[:, 1]].set(True)
+    elif cpl.edges is not None:
+        nb = structure_of(cpl, X)
+        G = jnp.zeros((N, N), bool).at[nb.idx, jnp.arange(N)[:, None]].max(nb.mask)
     elif cpl.pair is not None:
         Pn = params_or_empty(P)
 
@@ -250,7 +268,7 @@ def adjacency_pure(cpl: Coupling, X: JointState, P: Any = None) -> Array:
 
 
 def in_domain(cpl: Coupling, X: JointState, P: Any = None, nb: Neighbours | None = None) -> Array:
-    """(N,) bool: ``domain(X)`` and ``pair_domain`` over the candidates; jittable."""
+    """(N,) bool: ``domain(X, P)`` and ``pair_domain`` over the candidates; jittable."""
     ok = jnp.ones(X.shape[0], bool)
     if cpl.domain is not None:
         ok = ok & jnp.asarray(cpl.domain(X, params_or_empty(P)))
