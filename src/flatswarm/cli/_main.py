@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     from ._flight import add_commands
 
     add_commands(sub, sim)
+    from ._processes import add_process_options, cmd_simulate
+
+    add_process_options(sim)  # after fly borrows the scenario options: these are simulate's
+    sim.set_defaults(run=cmd_simulate)
 
     cmp = sub.add_parser(
         "compare", help="flatness Nominal/Approximate/Exact against CasADi NMPC, side by side"
@@ -126,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _run(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what --processes repeats
     return int(args.run(args))
 
 

@@ -30,6 +30,7 @@ from ..neighbours._cells import (
 )
 from ._finish import _NEVER, CHECKS, _controller_lists, finish
 from ._plant import plant_checks, plant_step
+from ._processes import agent_devices, place, to_host
 from ._result import SimulationResult
 from ._setup import (
     Channel,
@@ -185,8 +186,10 @@ def simulate(
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
     track = tracked_axes(tracked, m)
 
-    devices = jax.devices()
-    use = (len(devices) > 1 and N % len(devices) == 0) if shard is None else bool(shard)
+    devices = agent_devices()  # all processes' (jax.distributed), each a contiguous slab
+    # across processes the split is the point: a count that does not divide N is the error
+    split = N % len(devices) == 0 or jax.process_count() > 1
+    use = (len(devices) > 1 and split) if shard is None else bool(shard)
     if use and N % len(devices):
         raise FlatswarmError(
             f"shard=True needs the number of agents ({N}) to be a multiple of the number of "
@@ -194,9 +197,7 @@ def simulate(
         )
     if use:
         mesh = jax.sharding.Mesh(np.array(devices), ("agents",))
-        X0 = jax.device_put(
-            X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents"))
-        )
+        X0 = place(X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents")))
     loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}), track)
     t_start = time.perf_counter()
     t0 = time.perf_counter()
@@ -208,7 +209,7 @@ def simulate(
     done = 0
     while done < steps:
         n = min(chunk, steps - done)
-        ks = jnp.arange(done, done + n)
+        ks = np.arange(done, done + n)  # a host value: the same in every process
         exe = loop.cache.get(n)
         if exe is None:  # at most two lengths: the chunk and the remainder
             t0 = time.perf_counter()
@@ -216,14 +217,14 @@ def simulate(
             loop.cache[n] = exe
             compile_s += time.perf_counter() - t0
         carry, out = exe(carry, ks)
-        parts.append({k: np.asarray(v) for k, v in out.items()})
+        parts.append({k: to_host(v) for k, v in out.items()})
         done += n
         if progress is not None:
             progress(done, steps)
     jax.block_until_ready(carry)
     run_s = time.perf_counter() - t_start - compile_s
     series = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    series.update({k: np.asarray(v) for k, v in loop.reductions(carry).items()})
+    series.update({k: to_host(v) for k, v in loop.reductions(carry).items()})
     res = finish(plant, controller, reference, series, dt, list(channels or {}), tracked=track)
     return replace(res, timing={"compile_s": compile_s, "run_s": run_s})
 
