@@ -216,6 +216,8 @@ def simulate(
             exe = loop.run.lower(carry, ks).compile()
             loop.cache[n] = exe
             compile_s += time.perf_counter() - t0
+        if use:  # a sharded carry may come back laid out otherwise than the chunk compiled for
+            carry = jax.device_put(carry, exe.input_shardings[0][0])
         carry, out = exe(carry, ks)
         parts.append({k: to_host(v) for k, v in out.items()})
         done += n
