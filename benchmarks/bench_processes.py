@@ -60,10 +60,12 @@ def member(args: argparse.Namespace) -> None:
         stagger=0.0015, controller="approximate", duration=args.steps * 0.01,
     )  # fmt: skip
     build_s = time.perf_counter() - t0
+    print(f"{build_s:.1f} s: built", file=sys.stderr)
     trace_dir = Path(args.trace)
     traced: dict[str, float] = {}
 
     def progress(done: int, total: int) -> None:
+        print(f"{time.perf_counter() - t0:.1f} s: {done}/{total} steps", file=sys.stderr)
         if not traced:  # after the first chunk: both lengths compiled if the chunks divide
             opts = jax.profiler.ProfileOptions()
             opts.python_tracer_level = 0
@@ -111,11 +113,19 @@ def launch(n: int, columns: int, steps: int, p: int, timeout: float) -> list[dic
             cmd = [sys.executable, __file__, "--member", "--pid", str(i), "--processes", str(p),
                    "--port", str(port), "--vehicles", str(n), "--columns", str(columns),
                    "--steps", str(steps), "--trace", f"{tmp}/trace{i}"]  # fmt: skip
-            with open(f"{tmp}/err{i}", "w") as err:
-                procs.append(
-                    subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
-                )
-        outs = [pr.communicate(timeout=timeout)[0] for pr in procs]
+            # files, not pipes: a member blocked on a full pipe would hold the others in
+            # jax.distributed's shutdown
+            with open(f"{tmp}/out{i}", "w") as out, open(f"{tmp}/err{i}", "w") as err:
+                procs.append(subprocess.Popen(cmd, stdout=out, stderr=err, env=env))
+        try:
+            for pr in procs:
+                pr.wait(timeout=timeout)
+            outs = [Path(f"{tmp}/out{i}").read_text() for i in range(p)]
+        except subprocess.TimeoutExpired:
+            for pr in procs:
+                pr.kill()
+                pr.wait()
+            raise SystemExit(f"P = {p}: no result within {timeout:g} s") from None
         if any(pr.returncode for pr in procs):
             tail = Path(f"{tmp}/err0").read_text().strip().splitlines()[-5:]
             codes = [pr.returncode for pr in procs]

@@ -58,10 +58,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise FlatswarmError("argument --processes: excludes --coordinator (each member "
                                  "is one of --num-processes)")  # fmt: skip
         return _member(args, _cmd_simulate)
-    if args.processes is None or args.processes == 1:
-        _check_count(args.processes)
-        return _cmd_simulate(args)
     _check_count(args.processes)
+    if args.processes is None or args.processes == 1:
+        return _cmd_simulate(args)
     _check_divides(args, args.processes)
     return _launch(args, args.processes)
 

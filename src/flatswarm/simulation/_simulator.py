@@ -117,8 +117,9 @@ def simulate(
         channels: named per-agent signals ``fn(X, U) -> (N,)`` (e.g. thrust, downwash); their
             series are kept with the others, and their minimum and maximum always.
         progress: ``progress(done, total)`` called between chunks of the compiled loop.
-        shard: split the agent axis over the visible devices (a 1-D ``jax.sharding`` mesh);
-            None (default): when there is more than one device and it divides N. XLA
+        shard: split the agent axis over the devices (a 1-D ``jax.sharding`` mesh; every
+            process's after ``jax.distributed``, see ``_processes.py``); None (default): when
+            there is more than one device and it divides N (across processes: always). XLA
             partitions the loop; a neighbour gather across shards becomes communication.
         tracked: the coordinates of the flat output y that the tracking error ‖y − y_ref‖
             (e_pos, e_max) measures; None (default): all of them. A 3D quadrotor's y = (p, ψ)
@@ -186,9 +187,8 @@ def simulate(
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
     track = tracked_axes(tracked, m)
 
-    devices = agent_devices()  # all processes' (jax.distributed), each a contiguous slab
-    # across processes the split is the point: a count that does not divide N is the error
-    split = N % len(devices) == 0 or jax.process_count() > 1
+    devices = agent_devices()  # every process's (jax.distributed), each owning a slab
+    split = N % len(devices) == 0 or jax.process_count() > 1  # across processes: must split
     use = (len(devices) > 1 and split) if shard is None else bool(shard)
     if use and N % len(devices):
         raise FlatswarmError(
