@@ -136,3 +136,25 @@ def test_join_after_computing_is_refused() -> None:
     jax.numpy.zeros(1).block_until_ready()
     with pytest.raises(Exception, match="join the cluster before any JAX computation"):
         join(Processes("127.0.0.1:1", 2, 0, timeout_s=1))
+
+
+CHUNKED = """
+import json
+import numpy as np
+from flatswarm.experiments._setups import crossing_setup
+from flatswarm.simulation._simulator import simulate
+st = crossing_setup(vehicles=8, duration=0.3, controller="approximate")
+a = simulate(st, shard=False)
+b = simulate(st, shard=True, progress=lambda done, total: None)  # 20 chunks, one layout
+print(json.dumps(float(np.max(np.abs(a.e_pos_per_vehicle - b.e_pos_per_vehicle)))))
+"""
+
+
+@pytest.mark.slow  # a subprocess with 4 host devices: ~40 s
+def test_sharded_chunks_keep_their_layout() -> None:
+    # The carry a chunk returns is laid out otherwise than init's; the next chunk takes it.
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    out = subprocess.run([sys.executable, "-c", CHUNKED], env=env, capture_output=True,
+                         text=True, timeout=300, check=False)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) <= 1e-12
