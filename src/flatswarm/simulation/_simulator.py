@@ -30,6 +30,7 @@ from ..neighbours._cells import (
 )
 from ._finish import _NEVER, CHECKS, _controller_lists, finish
 from ._plant import plant_checks, plant_step
+from ._processes import agent_devices, place, to_host
 from ._result import SimulationResult
 from ._setup import (
     Channel,
@@ -116,8 +117,9 @@ def simulate(
         channels: named per-agent signals ``fn(X, U) -> (N,)`` (e.g. thrust, downwash); their
             series are kept with the others, and their minimum and maximum always.
         progress: ``progress(done, total)`` called between chunks of the compiled loop.
-        shard: split the agent axis over the visible devices (a 1-D ``jax.sharding`` mesh);
-            None (default): when there is more than one device and it divides N. XLA
+        shard: split the agent axis over the devices (a 1-D ``jax.sharding`` mesh; every
+            process's after ``jax.distributed``, see ``_processes.py``); None (default): when
+            there is more than one device and it divides N (across processes: always). XLA
             partitions the loop; a neighbour gather across shards becomes communication.
         tracked: the coordinates of the flat output y that the tracking error ‖y − y_ref‖
             (e_pos, e_max) measures; None (default): all of them. A 3D quadrotor's y = (p, ψ)
@@ -185,8 +187,9 @@ def simulate(
         raise FlatswarmError(f"the measurement needs {q} flat derivatives, but r = {r}")
     track = tracked_axes(tracked, m)
 
-    devices = jax.devices()
-    use = (len(devices) > 1 and N % len(devices) == 0) if shard is None else bool(shard)
+    devices = agent_devices()  # every process's (jax.distributed), each owning a slab
+    split = N % len(devices) == 0 or jax.process_count() > 1  # across processes: must split
+    use = (len(devices) > 1 and split) if shard is None else bool(shard)
     if use and N % len(devices):
         raise FlatswarmError(
             f"shard=True needs the number of agents ({N}) to be a multiple of the number of "
@@ -194,9 +197,7 @@ def simulate(
         )
     if use:
         mesh = jax.sharding.Mesh(np.array(devices), ("agents",))
-        X0 = jax.device_put(
-            X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents"))
-        )
+        X0 = place(X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents")))
     loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}), track)
     t_start = time.perf_counter()
     t0 = time.perf_counter()
@@ -208,22 +209,24 @@ def simulate(
     done = 0
     while done < steps:
         n = min(chunk, steps - done)
-        ks = jnp.arange(done, done + n)
+        ks = np.arange(done, done + n)  # a host value: the same in every process
         exe = loop.cache.get(n)
         if exe is None:  # at most two lengths: the chunk and the remainder
             t0 = time.perf_counter()
             exe = loop.run.lower(carry, ks).compile()
             loop.cache[n] = exe
             compile_s += time.perf_counter() - t0
+        if use:  # a sharded carry may come back laid out otherwise than the chunk compiled for
+            carry = jax.device_put(carry, exe.input_shardings[0][0])
         carry, out = exe(carry, ks)
-        parts.append({k: np.asarray(v) for k, v in out.items()})
+        parts.append({k: to_host(v) for k, v in out.items()})
         done += n
         if progress is not None:
             progress(done, steps)
     jax.block_until_ready(carry)
     run_s = time.perf_counter() - t_start - compile_s
     series = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    series.update({k: np.asarray(v) for k, v in loop.reductions(carry).items()})
+    series.update({k: to_host(v) for k, v in loop.reductions(carry).items()})
     res = finish(plant, controller, reference, series, dt, list(channels or {}), tracked=track)
     return replace(res, timing={"compile_s": compile_s, "run_s": run_s})
 
