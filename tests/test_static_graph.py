@@ -199,3 +199,17 @@ def test_edges_exclude_other_forms() -> None:
         fs.Coupling(lower_dense, edges=fs.chain_edges)
     with pytest.raises(fs.ShapeError, match=r"chain: edges must take 1 positional arguments"):
         fs.Coupling(pair=lower_pair, edges=lambda: None, name="chain")
+
+
+def test_a_flights_members_on_a_declared_graph(nets) -> None:
+    """The runtime's member sets of a declared chain are its ancestors (Corollary 1), read at
+    the members' own slots, never everyone."""
+    from flatswarm.runtime._membership import member_sets
+
+    _, net, _ = nets
+    ctl = fs.FlatnessController(net)
+    X = jax.random.normal(jax.random.PRNGKey(2), net.state_shape)
+    ids, counts = member_sets(ctl, fs.one_hop(net.coupling, net.r), N, X, jnp.ones(N, bool))
+    assert np.asarray(counts).tolist() == [1, 2, 3, 4, 5, 6]
+    for i in range(N):
+        assert sorted(set(np.asarray(ids[i]).tolist())) == list(range(i + 1))

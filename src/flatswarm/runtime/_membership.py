@@ -38,7 +38,8 @@ def member_sets(ctl: FlatnessController, hop: bool, K: int, X: Any, alive: Any) 
         A = jnp.zeros((n, n), bool).at[rows, struct.idx].max(edges)
         for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
             A = A | ((A.astype(jnp.float32) @ A.astype(jnp.float32)) > 0)
-        mask = jnp.concatenate([jnp.ones((n, 1), bool), A[rows, struct.idx]], axis=1)
+        # read A at the members' own slots (ids[:, 0] is itself): the lists may differ
+        mask = jnp.concatenate([jnp.ones((n, 1), bool), A[rows, ids[:, 1:]]], axis=1)
     mask = mask & alive[ids]
     order = jnp.argsort(~mask, axis=1, stable=True)
     ids = jnp.take_along_axis(ids, order, 1)

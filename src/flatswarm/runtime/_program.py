@@ -266,7 +266,7 @@ class Program:
         if col == 0:
             return f"{sub.name} i={i} diverged (non-finite state or input) at t = {t:g} s"
         if col == 1:
-            help_ = (cpl.domain_help if cpl is not None else None) or "domain(X) is False there"
+            help_ = (cpl.domain_help if cpl is not None else None) or "domain(X, P) is False there"
             name = cpl.name if cpl is not None else "the coupling"
             return f"{sub.name} i={i} left the domain of {name} at t = {t:g} s: {help_}"
         return f"{sub.name} i={i} left its region at t = {t:g} s: " + (

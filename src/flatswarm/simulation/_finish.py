@@ -216,13 +216,13 @@ def _check_run(
         assert cpl is not None
         raise SingularityError(
             f"x0: {sub.name} i={i} starts outside the domain of {cpl.name}: "
-            f"{cpl.domain_help or 'domain(X) is False there'}"
+            f"{cpl.domain_help or 'domain(X, P) is False there'}"
         )
     if name == "domain":
         assert cpl is not None
         raise SingularityError(
             f"{sub.name} i={i} left the domain of {cpl.name} at t={ts[k]:.2f} s: "
-            f"{cpl.domain_help or 'domain(X) is False there'}"
+            f"{cpl.domain_help or 'domain(X, P) is False there'}"
         )
     if name == "finite":
         raise NonFiniteError(
