@@ -151,9 +151,17 @@ def main() -> None:
         out["big"] = big_run(args.big)
         print(json.dumps(out["big"]), flush=True)
     out["uptime_end"] = os.getloadavg()
-    path = ROOT / "benchmarks" / "results" / "farfield.json"
+    # --quick (the smoke test) never overwrites the measured file
+    path = ROOT / "benchmarks" / "results" / ("farfield_quick.json" if q else "farfield.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"== far field (N = {n_force} force, N = {n_loop} closed loop) ==")
+    for f in out["force"]:
+        print(f"t = {f['t']} s: force error {f['error_rel_max_force']:.3g} of the largest force")
+    e = {r: out["e_pos_256"][r]["e_pos"] for r in ("all", "far", "truncated")}
+    print(
+        f"approximate e_pos: all {e['all']:.6g}, far {e['far']:.6g}, truncated {e['truncated']:.6g}"
+    )
     print(f"wrote {path}")
 
 

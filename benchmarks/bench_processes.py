@@ -139,6 +139,7 @@ def main() -> None:
     ap.add_argument("--columns", type=int, default=100)
     ap.add_argument("--steps", type=int, default=60, help="a multiple of 20 (the chunks)")
     ap.add_argument("--timeout", type=float, default=600.0, help="per configuration [s]")
+    ap.add_argument("--quick", action="store_true", help="N = 1000, 10 columns, 20 steps")
     ap.add_argument("--member", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--pid", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--processes", type=int, default=1, help=argparse.SUPPRESS)
@@ -150,7 +151,7 @@ def main() -> None:
         return
     import numpy as np
 
-    n, c, k = args.vehicles, args.columns, args.steps
+    n, c, k = (1000, 10, 20) if args.quick else (args.vehicles, args.columns, args.steps)
     print(f"== processes: approximate, N = {n}, C = {c}, {k} steps; {uptime()} ==")
     load_before = uptime()
     rows, base = [], None
@@ -178,7 +179,8 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row))
     out = {"runs": rows, "load_before": load_before, "load_after": uptime()}
-    path = ROOT / "benchmarks" / "results" / "processes.json"
+    name = "processes_quick.json" if args.quick else "processes.json"  # quick never overwrites
+    path = ROOT / "benchmarks" / "results" / name
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     print(f"wrote {path}")
