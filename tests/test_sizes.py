@@ -18,7 +18,6 @@ CLASS_LIMIT = 250
 #: Over the limit today, being split (issue 18): the most lines each may have until then.
 #: Modules by path under src/flatswarm, classes as "path::Class".
 ALLOWED: dict[str, int] = {
-    "simulation/_simulator.py": 406,
     "experiments/_simulation.py": 425,  # the far field's plant hook
 }
 

@@ -219,20 +219,20 @@ class FlatnessController(AbstractController):
             assert cpl is not None and cpl.neighbours is not None
             cache = cache_update(cpl.neighbours, cache, obs.X[:, 0], cpl.neighbours.skin / 2)
         nb = None if cache is None else cache.nb
-        Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
+        with jax.named_scope("flat_map"):
+            Z = self.meas.flat_state(state.measurement, obs, lambda X: self.flat_map(X, nb))
         return Z, self.virtual_inputs(Z, reference, state.disturbance), cache, nb
 
     def step(
         self, state: ControllerState, t: Array, obs: Observation, reference: ReferenceValue
     ) -> tuple[JointInput, ControllerState, dict[str, Array]]:
-        """One control instant: measure, feed back in flat space, evaluate Ψ.
-
-        ``info`` holds Z, V, ``comm`` (each agent's |S^i_{r+1} \\ {i}|, from the neighbour
-        lists: no (N, N) array), ``valid`` (False where the model's acyclic order is broken)
-        and, for a model on neighbour lists, ``lists_overflow`` (:meth:`comm_info`).
-        """
+        """One control instant: measure, feed back in flat space, evaluate Ψ. ``info`` holds Z,
+        V, ``comm`` (each agent's |S^i_{r+1} \\ {i}|, from the neighbour lists: no (N, N)
+        array), ``valid`` (False where the model's acyclic order is broken) and, for a model on
+        neighbour lists, ``lists_overflow`` (:meth:`comm_info`)."""
         Z, V, cache, nb = self.flat_feedback(state, obs, reference)
-        U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
+        with jax.named_scope("psi"):
+            U = self.agent_inputs(obs.X, Z, V, nb) if self.per_agent else self.inputs(Z, V, nb)
         meas = self.meas.update(state.measurement, obs, V, state.dt)
         info = {"Z": Z, "V": V, **self.comm_info(obs.X, nb)}
         dist = self.next_disturbance(state, Z, reference)

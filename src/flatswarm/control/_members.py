@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -53,7 +54,12 @@ def members(model: Network, X: Array, nb: Neighbours | None = None) -> tuple[Arr
 
 
 def comm_info(model: Network, X: Array, nb: Neighbours | None = None) -> dict[str, Array]:
-    """See :meth:`FlatnessController.comm_info`."""
+    """See :meth:`FlatnessController.comm_info` (named "comm" in a profile)."""
+    with jax.named_scope("comm"):
+        return _comm_info(model, X, nb)
+
+
+def _comm_info(model: Network, X: Array, nb: Neighbours | None) -> dict[str, Array]:
     cpl, P, N = model.coupling, model.params, model.n
     if cpl is None:
         return {"comm": jnp.zeros(N, jnp.int32), "valid": jnp.ones(N, bool)}

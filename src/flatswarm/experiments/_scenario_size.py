@@ -46,7 +46,7 @@ def estimate(sc: Scenario) -> Estimate:
     all pairs, an order of magnitude from the CPU benchmarks only (compilation not
     included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
     """
-    from ..simulation._simulator import SERIES_AUTO_BYTES
+    from ..simulation._record import SERIES_AUTO_BYTES
 
     try:
         n = float(sc.vehicles)

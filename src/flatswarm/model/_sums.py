@@ -13,10 +13,12 @@ from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._types import Array, JointState
 from ..neighbours._cells import Neighbours, all_others
 from ._signature import params_or_empty, slice_params
+from ._zeros import maybe_nonzero
 
 if TYPE_CHECKING:
     from ._coupling import Coupling
@@ -87,7 +89,26 @@ def rows_sum(
     Pi = Pn if rows is None else slice_params(Pn, rows)
     inner = jax.vmap(partial(pair_value, cpl), in_axes=(0, None, 0, None))
     terms = jax.vmap(inner)(Xj, Xi, Pj, Pi)
-    return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
+    B, K, r, m = terms.shape
+    support = pair_support(cpl, X, Pn)
+    if len(support) == r * m:
+        return jnp.sum(jnp.where(mask[..., None, None], terms, 0.0), axis=1)
+    # Only the entries that can be nonzero are summed, each by a static slice: XLA then fuses
+    # one value per pair (downwash: F_D), not r·m of them (1.3x faster at 10^5, measured).
+    flat = terms.reshape(B, K, r * m)
+    sums = {c: jnp.sum(jnp.where(mask, flat[..., c], 0.0), axis=1) for c in support}
+    zero = jnp.zeros(B, terms.dtype)
+    return jnp.stack([sums.get(c, zero) for c in range(r * m)], axis=-1).reshape(B, r, m)
+
+
+def pair_support(cpl: Coupling, X: JointState, Pn: Any) -> tuple[int, ...]:
+    """The flat entries k·m + c of ``pair``'s (r, m) output that can be nonzero (structurally,
+    from its jaxpr: :func:`_zeros.maybe_nonzero`), for states like X (N, r, m) and parameters
+    like Pn (leading axis N)."""
+    x = jax.ShapeDtypeStruct(X.shape[1:], X.dtype)
+    one = jax.tree.map(lambda v: jax.ShapeDtypeStruct(jnp.shape(v)[1:], jnp.result_type(v)), Pn)
+    mask = maybe_nonzero(partial(pair_value, cpl), x, x, one, one).reshape(-1)
+    return tuple(int(c) for c in np.flatnonzero(mask))
 
 
 def blocked_delta(
@@ -123,13 +144,19 @@ def neighbour_delta(cpl: Coupling, X: JointState, nb: Neighbours, P: Any = None)
     Ps = slice_params(Pn, nb.src)
     Pd = slice_params(Pn, nb.dst)
     terms = jax.vmap(partial(pair_value, cpl))(gather_others(cpl, X, nb.src), X[nb.dst], Ps, Pd)
-    # Only the acting orders are summed: a quarter of the scatter for downwash (r = 4).
-    rows = list(cpl.orders(X.shape[1]))
-    terms = jnp.where(nb.live[:, None, None], terms[:, [k - 1 for k in rows]], 0.0)
-    sums = jax.ops.segment_sum(terms, nb.dst, num_segments=N, indices_are_sorted=True)
-    zero = jnp.zeros((N, X.shape[2]), sums.dtype)
-    parts = [sums[:, rows.index(k)] if k in rows else zero for k in range(1, X.shape[1] + 1)]
-    return jnp.stack(parts, axis=1)  # not a scatter: jet has no rule for one
+    E, r, m = terms.shape
+    # Only the entries that can be nonzero are scattered, each by a static slice: one of eight
+    # for downwash (r = 4, m = 2).
+    support = pair_support(cpl, X, Pn)
+    if not support:
+        return jnp.zeros_like(X)
+    flat = terms.reshape(E, r * m)
+    picked = jnp.stack([flat[:, c] for c in support], axis=1)
+    picked = jnp.where(nb.live[:, None], picked, 0.0)
+    sums = jax.ops.segment_sum(picked, nb.dst, num_segments=N, indices_are_sorted=True)
+    zero = jnp.zeros(N, sums.dtype)
+    cols = [sums[:, support.index(c)] if c in support else zero for c in range(r * m)]
+    return jnp.stack(cols, axis=1).reshape(N, r, m)  # not a scatter: jet has no rule for one
 
 
 def edges(cpl: Coupling, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:

@@ -318,7 +318,8 @@ def cache_update(cells: CellList, cache: NeighbourCache, Y: Array, limit: float)
         worst = jnp.maximum(c.worst, new.worst)
         return NeighbourCache(new.nb, new.at, worst, c.builds + 1)
 
-    return jax.lax.cond(displacement(cells, cache, Y) > limit, rebuild, lambda c: c, cache)
+    with jax.named_scope("lists"):  # a profile's name for it (bench_profile.py)
+        return jax.lax.cond(displacement(cells, cache, Y) > limit, rebuild, lambda c: c, cache)
 
 
 def mark_stale(cells: CellList, cache: NeighbourCache, Y: Array) -> NeighbourCache:

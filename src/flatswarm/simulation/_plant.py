@@ -5,6 +5,7 @@ and the runtime's world, so that both integrate the same plant."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import jax
@@ -29,10 +30,12 @@ def rk4_step(field: Field, X: JointState, U: JointInput, dt: float) -> JointStat
 
 
 def rk4_stages(
-    field: Field, X: JointState, U: JointInput, dt: float
-) -> tuple[JointState, JointState]:
-    """:func:`rk4_step`'s result, the same arithmetic, and the three intermediate points where it
-    evaluates the field, (3, N, r, m): a region left within the step is seen there."""
+    field: Field, X: JointState, U: JointInput, dt: float, probe: Field
+) -> tuple[JointState, Array]:
+    """:func:`rk4_step`'s result, the same arithmetic, and ``probe(Y, U)`` (a (N,) bool test of
+    a state) and-ed over the three intermediate points where it evaluates the field: a region left
+    within the step is seen there. The points are probed one by one, not stacked: a stack of
+    three states is a pass over memory that costs more than the probe (measured)."""
     k1 = field(X, U)
     y2 = X + 0.5 * dt * k1
     k2 = field(y2, U)
@@ -40,23 +43,25 @@ def rk4_stages(
     k3 = field(y3, U)
     y4 = X + dt * k3
     k4 = field(y4, U)
-    return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), jnp.stack([y2, y3, y4])
+    ok = probe(y2, U) & probe(y3, U) & probe(y4, U)
+    return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), ok
 
 
 PlantStep = Callable[..., JointState]
 
 
-def plant_step(plant: Network, dt: float, stages: bool = False) -> PlantStep:
+def plant_step(plant: Network, dt: float, probe: Field | None = None) -> PlantStep:
     """The plant's step, shared by :func:`simulate` and the runtime's world:
     ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
 
     ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
     searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
     coupling vanishes and their state is frozen), as when a vehicle dies in flight.
-    ``stages=True``: ``(X, points)``, with the step's intermediate points (:func:`rk4_stages`).
+    With ``probe(Y, U) -> (N,) bool``: ``(X, ok)``, the probe and-ed over the step's
+    intermediate points (:func:`rk4_stages`).
     A :class:`RemainderPlant` adds its remainder, held over the step or at every stage.
     """
-    integrate: Callable[..., Any] = rk4_stages if stages else rk4_step
+    integrate: Callable[..., Any] = rk4_step if probe is None else partial(rk4_stages, probe=probe)
     _, _, field_p = plant.maps()
     P, cpl = plant.params, plant.coupling
     fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
@@ -73,7 +78,7 @@ def plant_step(plant: Network, dt: float, stages: bool = False) -> PlantStep:
     ) -> Any:
         held = rem(X, P, alive) if rem is not None and hold else None
         if alive is not None:
-            assert not stages
+            assert probe is None
             Xn = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
             return jnp.where(alive[:, None, None], Xn, X)
 

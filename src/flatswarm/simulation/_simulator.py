@@ -31,6 +31,7 @@ from ..neighbours._cells import (
 from ._finish import _NEVER, CHECKS, _controller_lists, finish
 from ._plant import plant_checks, plant_step
 from ._processes import agent_devices, place, to_host
+from ._record import MAX_RECORD_BYTES, Record
 from ._result import SimulationResult
 from ._setup import (
     Channel,
@@ -40,49 +41,6 @@ from ._setup import (
     step_count,
     tracked_axes,
 )
-
-#: Largest recorded series, in bytes, before simulate refuses the run.
-MAX_RECORD_BYTES = 8 * 2**30
-
-
-#: Recorded series smaller than this [bytes] are kept automatically (``Record(series=None)``).
-SERIES_AUTO_BYTES = 256 * 2**20
-
-
-@dataclass(frozen=True)
-class Record:
-    """What :func:`simulate` keeps at every step.
-
-    Whatever is recorded, the loop reduces in place: per-agent error sums and maxima,
-    communication-set statistics and message counts, and the first failure of every check, so
-    a run of 10^5 agents needs memory for its state only.
-
-    Attributes:
-        series: keep the time series (outputs, inputs, references; ``states`` and ``comm`` if
-            set). None (default): keep them when they need less than ``SERIES_AUTO_BYTES``.
-        states: with the series, also the full state X (K, N, r, m).
-        comm: with the series, each agent's communication-set size at each step (K, N).
-    """
-
-    series: bool | None = None
-    states: bool = True
-    comm: bool = True
-
-    def bytes_per_step(self, n: int, r: int, m: int, channels: int) -> int:
-        """Bytes one step adds to the recorded series."""
-        return (
-            8 * n * m * 2
-            + (8 * n * r * m if self.states else 0)
-            + (4 * n if self.comm else 0)
-            + 8 * n * channels
-        )
-
-    def resolve(self, steps: int, n: int, r: int, m: int, channels: int) -> Record:
-        """``series`` decided: True if asked, or automatically when small enough."""
-        if self.series is not None:
-            return self
-        size = steps * self.bytes_per_step(n, r, m, channels)
-        return replace(self, series=size <= SERIES_AUTO_BYTES)
 
 
 def simulate(
@@ -283,9 +241,13 @@ def _compose(
     sensors = build_flat_outputs(plant.subsystem, plant.coupling, q) if q else None
     cpl = plant.coupling
     cells = None if cpl is None else cpl.neighbours
-    step_plant = plant_step(plant, dt, stages=True)
-    check_plant = plant_checks(plant)
     region = jax.vmap(plant.subsystem.in_region, in_axes=(0, 0, None if P is None else 0))
+
+    def probe(Y: Array, U: Array) -> Array:  # in the region, or not finite (named as such)
+        return region(Y, U, P) | ~jnp.all(jnp.isfinite(Y), axis=(1, 2))
+
+    step_plant = plant_step(plant, dt, probe)
+    check_plant = plant_checks(plant)
     N = plant.n
     series = bool(rec.series)
     if cells is not None and cells.skin <= 0:
@@ -322,18 +284,29 @@ def _compose(
         new = jnp.stack([k, jnp.argmax(bad)]).astype(jnp.int32)
         return fail.at[row].set(jnp.where(hit, new, fail[row]))
 
+    def first_of(fail: Array, k: Array, bads: list[Array]) -> Array:
+        """:func:`first` of CHECKS' first rows at once: two reductions, not two per check."""
+        B = jnp.stack(bads)  # (C, N)
+        C = B.shape[0]
+        hit = jnp.any(B, axis=1) & (fail[:C, 0] == _NEVER)
+        new = jnp.stack([jnp.full(C, k), jnp.argmax(B, axis=1)], axis=1).astype(jnp.int32)
+        return fail.at[:C].set(jnp.where(hit[:, None], new, fail[:C]))
+
     def body(carry: Any, k: Array) -> tuple[Any, dict[str, Array]]:
         X, c, pc, acc = carry
+        # The named scopes label the compiled loop's kernels for a profile (bench_profile.py).
         if pc is not None:
             assert cells is not None
             # Valid through this step if nobody ends it beyond skin/2: leave room for twice the
             # last step's move (checked after the step by mark_stale).
             pc = cache_update(cells, pc, X[:, 0], cells.skin / 2 - 2.0 * acc["move"])
         nb = None if pc is None else pc.nb
-        obs = observe(X, nb)
-        U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
-
-        Xn, Ys = step_plant(X, U, nb)
+        with jax.named_scope("sensors"):
+            obs = observe(X, nb)
+        with jax.named_scope("controller"):
+            U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
+        with jax.named_scope("plant"):
+            Xn, reg_s = step_plant(X, U, nb)
         if pc is not None:
             assert cells is not None
             pc = mark_stale(cells, pc, Xn[:, 0])
@@ -341,21 +314,18 @@ def _compose(
         gap = Xn[:, 0] - y_ref
         err = jnp.linalg.norm(gap if tracked is None else gap[:, jnp.asarray(tracked)], axis=-1)
         comm = info.get("comm", jnp.zeros(N, jnp.int32))
-        ok, dom, reg = check_plant(Xn, U, nb)
-        # The state and input applied (x0 at k = 0), and the step's RK4 points: a region left
-        # within the step is named, not just the NaN that follows it.
-        _, dom0, reg0 = check_plant(X, U, nb)
-        fin = jnp.all(jnp.isfinite(Ys), axis=(2, 3))
-        reg_s = jnp.all(jax.vmap(lambda Y: region(Y, U, P))(Ys) | ~fin, axis=0)
+        with jax.named_scope("checks"):
+            ok, dom, reg = check_plant(Xn, U, nb)
+            # The state and input applied (x0 at k = 0), and the step's RK4 points: a region
+            # left within the step is named, not just the NaN that follows it. The domain needs
+            # no input, and X's was checked as the last step's end: it is evaluated at x0 only.
+            reg0 = region(X, U, P) | ~jnp.all(jnp.isfinite(X), axis=(1, 2))
+            dom0 = jax.lax.cond(k == 0, lambda: check_plant(X, U, nb)[1], lambda: jnp.ones(N, bool))
         dom, reg = dom & dom0, reg & reg0 & reg_s
         valid = info.get("valid", ok | True)
-        fail = acc["fail"]
-        fail = first(fail, CHECKS.index("x0_region"), k, ~reg0 & (k == 0))
-        fail = first(fail, CHECKS.index("x0_domain"), k, ~dom0 & (k == 0))
-        fail = first(fail, CHECKS.index("region"), k, ~reg)
-        fail = first(fail, CHECKS.index("domain"), k, ~dom)
-        fail = first(fail, CHECKS.index("finite"), k, ~ok)
-        fail = first(fail, CHECKS.index("order"), k, ~valid)
+        at0 = k == 0
+        # One pass for the per-agent checks, in the order of CHECKS: their first failures.
+        fail = first_of(acc["fail"], k, [~reg0 & at0, ~dom0 & at0, ~reg, ~dom, ~ok, ~valid])
         lists = jnp.asarray(False)
         if pc is not None:
             assert cells is not None
