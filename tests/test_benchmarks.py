@@ -25,13 +25,15 @@ CASES = {
     "bench_disturbance.py": ["--quick"],
     "bench_farfield.py": ["--quick"],
     "bench_processes.py": ["--quick"],
+    "bench_profile.py": ["--quick"],
 }
 #: Smoke tests that spawn many processes, run several closed loops or compile for long: in
 #: ``make test-all`` only
 #: (their libraries are tested directly in make test; keeps make test within its budget).
 SLOW = {"bench_scale.py", "bench_scale3d.py", "bench_runtime.py", "bench_compare.py",
         "bench_network.py", "bench_flatmap.py", "bench_nmpc.py", "bench_compare_n.py",
-        "bench_disturbance.py", "bench_farfield.py", "bench_processes.py"}  # fmt: skip
+        "bench_disturbance.py", "bench_farfield.py", "bench_processes.py",
+        "bench_profile.py"}  # fmt: skip
 
 
 def test_every_benchmark_has_a_case() -> None:
