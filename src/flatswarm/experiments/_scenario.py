@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from . import _scenario_size as _size
 from ._fields import (  # noqa: F401 (re-exported)
     _RANGES,
@@ -176,12 +178,18 @@ class Scenario:
 
     def altitude_list(self) -> list[float]:
         """Reference altitude of each vehicle [m]."""
+        return self.altitude_array().tolist()
+
+    def altitude_array(self) -> np.ndarray:
+        """:meth:`altitude_list` as a float64 array (N,), built without a Python loop: a list of
+        10^6 floats costs seconds to build and convert (the same IEEE operations, bit for bit)."""
         if self.altitudes is not None:
-            return list(self.altitudes)
+            return np.asarray(self.altitudes, np.float64)
         n, C, L = self.vehicles, self.columns, self.layers
+        i = np.arange(n)
         if C == 1:
-            return [self.spacing * (n - i) for i in range(n)]
-        return [self.spacing * (L - i // C) - self.stagger * (i % C) for i in range(n)]
+            return self.spacing * (n - i).astype(np.float64)
+        return self.spacing * (L - i // C).astype(np.float64) - self.stagger * (i % C)
 
     def reach(self) -> tuple[float, float] | None:
         """The plant's downwash reach (R_x, R_y) [m], or None for all pairs."""

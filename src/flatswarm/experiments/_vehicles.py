@@ -96,7 +96,7 @@ def planar_reference(sc: Scenario) -> Reference:
     layer, col = np.arange(n) // C, np.arange(n) % C
     sign = jnp.asarray((-1.0) ** (layer + 1))
     offset = jnp.asarray(sc.column_spacing * (col - (C - 1) / 2)) if C > 1 else 0.0
-    alt = jnp.asarray(sc.altitude_list())
+    alt = jnp.asarray(sc.altitude_array())
     v, T = sc.speed, sc.duration
     if not sc.climbs:
 

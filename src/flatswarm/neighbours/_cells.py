@@ -210,7 +210,8 @@ class CellList:
 
         weights = jnp.asarray([2 ** (bits * d) for d in range(m)], jnp.int64)
         keys = cells_of(Y) @ weights
-        order = jnp.argsort(keys)
+        # int32 indices: half the bytes of every gather and scatter below (N < 2^31)
+        order = jnp.argsort(keys).astype(jnp.int32)
         sorted_keys = keys[order]
         # Cells along the first coordinate have consecutive keys, so the cells of one row that
         # the box can reach are one run of the sorted keys: two binary searches per row, and
@@ -224,21 +225,23 @@ class CellList:
         key_hi = (last[:, 0] * weights[0])[:, None] + rest
         start = jnp.searchsorted(sorted_keys, key_lo.reshape(N, -1), side="left")
         end = jnp.searchsorted(sorted_keys, key_hi.reshape(N, -1), side="right")
+        start, end = start.astype(jnp.int32), end.astype(jnp.int32)
         occ = end - start
-        slot = start[..., None] + jnp.arange(M)[None, None]  # (N, 3^(m-1), M)
+        slot = start[..., None] + jnp.arange(M, dtype=jnp.int32)[None, None]  # (N, 3^(m-1), M)
         cand = order[jnp.minimum(slot, N - 1)].reshape(N, -1)
         found = (jnp.arange(M)[None, None] < occ[..., None]).reshape(N, -1)
         d = Y[cand] - Y[:, None, :]
         inbox = jnp.all((d > lo[None, None]) & (d < hi[None, None]), axis=-1)
-        inbox = inbox & found & (cand != jnp.arange(N)[:, None])
-        count = jnp.sum(inbox, axis=1).astype(jnp.int32)
+        ids = jnp.arange(N, dtype=jnp.int32)
+        inbox = inbox & found & (cand != ids[:, None])
+        count = jnp.sum(inbox, axis=1, dtype=jnp.int32)
         # The first K candidates in slot order, by a running count and one scatter (a top_k or
         # a row sort here costs 40 times more on the CPU, measured).
-        pos = jnp.cumsum(inbox, axis=1) - 1
+        pos = jnp.cumsum(inbox, axis=1, dtype=jnp.int32) - 1
         keep = inbox & (pos < K)
-        rows = jnp.broadcast_to(jnp.arange(N)[:, None], pos.shape)
+        rows = jnp.broadcast_to(ids[:, None], pos.shape)
         where = jnp.where(keep, pos, K)  # K: out of bounds, dropped
-        own = jnp.broadcast_to(jnp.arange(N, dtype=cand.dtype)[:, None], (N, K))
+        own = jnp.broadcast_to(ids[:, None], (N, K))
         idx = own.at[rows, where].set(cand, mode="drop")
         mask = jnp.arange(K)[None, :] < jnp.minimum(count, K)[:, None]
         idx = idx.astype(jnp.int32)
