@@ -36,16 +36,7 @@ def steps(sc: Scenario) -> int:
 
 
 def estimate(sc: Scenario) -> Estimate:
-    """Rough cost of simulating this scenario: steps, memory [bytes] and time [s].
-
-    Memory: a working set of about 4 KiB per vehicle for the loop and its neighbour lists,
-    plus the vehicle's ``pair_bytes``·N² (planar 64) where downwash is summed over all
-    pairs; the series (states, inputs, references, two channels, 15·8 bytes per
-    vehicle-step) are kept only while they fit
-    ``SERIES_AUTO_BYTES``. Time: about 3 µs per vehicle-step plus 10 ns · N² per step for
-    all pairs, an order of magnitude from the CPU benchmarks only (compilation not
-    included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
-    """
+    """:meth:`Scenario.estimate` (its docstring gives the model)."""
     from ..simulation._record import SERIES_AUTO_BYTES
 
     try:
