@@ -96,9 +96,16 @@ def rows_sum(
     # Only the entries that can be nonzero are summed, each by a static slice: XLA then fuses
     # one value per pair (downwash: F_D), not r·m of them (1.3x faster at 10^5, measured).
     flat = terms.reshape(B, K, r * m)
-    sums = {c: jnp.sum(jnp.where(mask, flat[..., c], 0.0), axis=1) for c in support}
-    zero = jnp.zeros(B, terms.dtype)
-    return jnp.stack([sums.get(c, zero) for c in range(r * m)], axis=-1).reshape(B, r, m)
+    sums = [jnp.sum(jnp.where(mask, flat[..., c], 0.0), axis=1) for c in support]
+    return from_support(sums, support, (B, r, m))
+
+
+def from_support(cols: list[Array], support: tuple[int, ...], shape: tuple[int, ...]) -> Array:
+    """(..., r, m) of ``shape`` from the columns at the flat entries ``support`` (one (...,) array
+    each), zeros elsewhere: a stack, not a scatter (jet has no rule for one)."""
+    zero = jnp.zeros(shape[:-2], jnp.result_type(*cols) if cols else jnp.float64)
+    at = dict(zip(support, cols, strict=True))
+    return jnp.stack([at.get(c, zero) for c in range(shape[-2] * shape[-1])], -1).reshape(shape)
 
 
 def pair_support(cpl: Coupling, X: JointState, Pn: Any) -> tuple[int, ...]:
@@ -151,12 +158,9 @@ def neighbour_delta(cpl: Coupling, X: JointState, nb: Neighbours, P: Any = None)
     if not support:
         return jnp.zeros_like(X)
     flat = terms.reshape(E, r * m)
-    picked = jnp.stack([flat[:, c] for c in support], axis=1)
-    picked = jnp.where(nb.live[:, None], picked, 0.0)
+    picked = jnp.where(nb.live[:, None], jnp.stack([flat[:, c] for c in support], axis=1), 0.0)
     sums = jax.ops.segment_sum(picked, nb.dst, num_segments=N, indices_are_sorted=True)
-    zero = jnp.zeros(N, sums.dtype)
-    cols = [sums[:, support.index(c)] if c in support else zero for c in range(r * m)]
-    return jnp.stack(cols, axis=1).reshape(N, r, m)  # not a scatter: jet has no rule for one
+    return from_support([sums[:, j] for j in range(len(support))], support, (N, r, m))
 
 
 def edges(cpl: Coupling, X: JointState, nb: Neighbours | None = None, P: Any = None) -> Array:

@@ -279,13 +279,9 @@ def _compose(
             acc[f"max:{name}"] = jnp.asarray(-jnp.inf)
         return (X0, controller.init(observe(X0, nb), dt), pc, acc)
 
-    def first(fail: Array, row: int, k: Array, bad: Array) -> Array:
-        hit = jnp.any(bad) & (fail[row, 0] == _NEVER)
-        new = jnp.stack([k, jnp.argmax(bad)]).astype(jnp.int32)
-        return fail.at[row].set(jnp.where(hit, new, fail[row]))
-
     def first_of(fail: Array, k: Array, bads: list[Array]) -> Array:
-        """:func:`first` of CHECKS' first rows at once: two reductions, not two per check."""
+        """Each check's first failure (step, agent), one row of CHECKS per (N,) mask in
+        ``bads``, in that order: two reductions for all of them, not two per check."""
         B = jnp.stack(bads)  # (C, N)
         C = B.shape[0]
         hit = jnp.any(B, axis=1) & (fail[:C, 0] == _NEVER)
@@ -323,15 +319,15 @@ def _compose(
             dom0 = jax.lax.cond(k == 0, lambda: check_plant(X, U, nb)[1], lambda: jnp.ones(N, bool))
         dom, reg = dom & dom0, reg & reg0 & reg_s
         valid = info.get("valid", ok | True)
-        at0 = k == 0
-        # One pass for the per-agent checks, in the order of CHECKS: their first failures.
-        fail = first_of(acc["fail"], k, [~reg0 & at0, ~dom0 & at0, ~reg, ~dom, ~ok, ~valid])
         lists = jnp.asarray(False)
         if pc is not None:
             assert cells is not None
             lists = lists | cells.overflow(pc.nb) | (pc.worst[3] > 0)
         lists = lists | jnp.asarray(info.get("lists_overflow", False), bool)
-        fail = first(fail, CHECKS.index("lists"), k, lists[None])
+        at0 = k == 0
+        # In the order of CHECKS; a list's overflow is the network's, reported at agent 0.
+        bads = [~reg0 & at0, ~dom0 & at0, ~reg, ~dom, ~ok, ~valid, jnp.broadcast_to(lists, (N,))]
+        fail = first_of(acc["fail"], k, bads)
         new_acc = {
             "err_sum": acc["err_sum"] + jnp.where(ok, err, 0.0),
             "err_max": jnp.maximum(acc["err_max"], jnp.max(jnp.where(ok, err, 0.0))),
