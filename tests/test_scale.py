@@ -331,8 +331,10 @@ def test_grid_matches_the_independent_reference(spacing: float, controller: str)
 
 def test_cell_list_in_one_dimension() -> None:
     cells = CellList(lower=(-1.0,), upper=(1.0,), capacity=4, cell_capacity=8)
-    nb = cells(jnp.asarray([[0.0], [0.5], [3.0], [3.4]]))
-    np.testing.assert_array_equal(np.asarray(nb.counts), [1, 1, 1, 1])
+    nb = cells(jnp.asarray([[0.0], [0.5], [3.0], [3.4], [100.0], [-50.0]]))
+    np.testing.assert_array_equal(np.asarray(nb.counts), [1, 1, 1, 1, 0, 0])
+    # each reads its own cells, not one cell of everyone (float64 once lost the cell's offset)
+    assert int(nb.occupancy) == 2
 
 
 @pytest.mark.slow  # 30 s; the rerun and overflow paths are tested above in make test

@@ -23,6 +23,7 @@ from typing import TypeVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._errors import FlatswarmError, ShapeError
 from .._types import Array
@@ -78,11 +79,10 @@ def measure(
     # needs a second look with a larger cell capacity.
     M = FIRST_CELL_CAPACITY
     while True:
-        search = jax.jit(cells.with_capacity(4, M))
-        need = (1, 1, 1)
-        for s in range(Ys.shape[0]):
-            got = cells.needed(search(Ys[s]))
-            need = (max(need[0], got[0]), max(need[1], got[1]), max(need[2], got[2]))
+        # Counts alone: the list itself is not built (its compaction is half a search's cost).
+        count = jax.jit(cells.with_capacity(4, M).count)
+        got = np.max(np.stack([np.asarray(count(Ys[s])) for s in range(Ys.shape[0])]), axis=0)
+        need = (max(int(got[0]), 1), max(int(got[1]), 1), max(int(got[2]), 1))
         if limit is not None and max(need[:2]) > limit:
             raise FlatswarmError(
                 f"{name}: a subsystem would have {max(need[:2])} candidates inside its box "

@@ -28,6 +28,10 @@ import numpy as np
 
 from .._errors import FlatswarmError
 from .._types import Array
+from ._compact import first_true
+
+#: Fewest bits per cell coordinate for which the search packs the index into the sort key.
+PACK_MIN_BITS = 16
 
 
 class Neighbours(NamedTuple):
@@ -190,14 +194,55 @@ class CellList:
 
     def __call__(self, Y: Array) -> Neighbours:
         """Neighbours of every subsystem from the flat outputs Y (N, m); jittable, O(N log N)."""
+        cand, inbox, occ = self._candidates(Y)
+        N, K = cand.shape[0], self.capacity
+        count = jnp.sum(inbox, axis=1, dtype=jnp.int32)
+        # The first K candidates in slot order (a top_k or a row sort here costs 40 times more
+        # on the CPU, and a running count with a scatter 3 to 20 times more, measured).
+        slot, mask = first_true(inbox, K)
+        ids = jnp.arange(N, dtype=jnp.int32)
+        idx = jnp.where(mask, jnp.take_along_axis(cand, slot, axis=1), ids[:, None])
+        occupancy = jnp.max(occ).astype(jnp.int32)
+        if self.edge_capacity is None:
+            return Neighbours(idx, mask, count, occupancy)
+        E = self.edge_capacity
+        flat = mask.reshape(-1)
+        at = jnp.where(flat, jnp.cumsum(flat) - 1, E)  # row-major: dst comes out sorted
+        src = jnp.zeros(E, jnp.int32).at[at].set(idx.reshape(-1), mode="drop")
+        dst = (
+            jnp.zeros(E, jnp.int32)
+            .at[at]
+            .set(jnp.repeat(jnp.arange(N, dtype=jnp.int32), K), mode="drop")
+        )
+        live = jnp.arange(E) < jnp.sum(flat)
+        # padding edges point at the last subsystem so that dst stays sorted
+        dst = jnp.where(live, dst, N - 1)
+        src = jnp.where(live, src, N - 1)
+        return Neighbours(idx, mask, count, occupancy, src, dst, live)
+
+    def count(self, Y: Array) -> Array:
+        """(3,) int64 at Y (N, m): what :meth:`needed` reads from a list (the most candidates of
+        one subsystem, the fullest run of cells, the candidates in all), without building it."""
+        _, inbox, occ = self._candidates(Y)
+        count = jnp.sum(inbox, axis=1, dtype=jnp.int64)
+        return jnp.stack([jnp.max(count), jnp.max(occ).astype(jnp.int64), jnp.sum(count)])
+
+    def _candidates(self, Y: Array) -> tuple[Array, Array, Array]:
+        """Every subsystem's S slots: (candidates (N, S), in the box (N, S), runs' sizes)."""
         Y = jax.lax.stop_gradient(self.project(Y))
         N, m = Y.shape
         if m != self.dim:
             raise FlatswarmError(
                 f"CellList has a box of {self.dim} coordinates, but y has {m} (shape {Y.shape})"
             )
-        K, M = self.capacity, self.cell_capacity
-        bits = 62 // m  # the m integer cell coordinates packed in one int64 key
+        M = self.cell_capacity
+        # The m integer cell coordinates and the index are packed in one int64: one sort of
+        # a single array is 7x cheaper than an argsort on the CPU (61 vs 460 ms at 10^6,
+        # measured), and ties break by index, as a stable argsort's do. Unless that leaves
+        # fewer than 2^16 cells per coordinate (3D beyond 2^15 subsystems): then an argsort.
+        ib = max(1, (N - 1).bit_length())
+        pack = (63 - ib) // m >= PACK_MIN_BITS
+        bits = (63 - ib) // m if pack else 62 // m
         lim = 2 ** (bits - 1)
         cell = jnp.asarray(self.cell)
         lo = jnp.asarray(self.lower) - self.skin
@@ -205,14 +250,21 @@ class CellList:
 
         def cells_of(P: Array) -> Array:
             # Clipped inside the key range; far-away subsystems sharing a clipped cell are only
-            # extra candidates, which the box test below removes.
-            return (jnp.clip(jnp.floor(P / cell[None]), -lim + 1, lim - 2) + lim).astype(jnp.int64)
+            # extra candidates, which the box test below removes. The offset is added in int64:
+            # in float64, 2^61 + c is 2^61 for every small c (all of m = 1 in one cell).
+            c = jnp.clip(jnp.floor(P / cell[None]), -lim + 1, lim - 2)
+            return c.astype(jnp.int64) + lim
 
         weights = jnp.asarray([2 ** (bits * d) for d in range(m)], jnp.int64)
         keys = cells_of(Y) @ weights
-        # int32 indices: half the bytes of every gather and scatter below (N < 2^31)
-        order = jnp.argsort(keys).astype(jnp.int32)
-        sorted_keys = keys[order]
+        # int32 indices: half the bytes of every gather below (N < 2^31)
+        if pack:
+            packed = jnp.sort((keys << ib) | jnp.arange(N, dtype=jnp.int64))
+            order = (packed & ((1 << ib) - 1)).astype(jnp.int32)
+            sorted_keys = packed >> ib
+        else:
+            order = jnp.argsort(keys).astype(jnp.int32)
+            sorted_keys = keys[order]
         # Cells along the first coordinate have consecutive keys, so the cells of one row that
         # the box can reach are one run of the sorted keys: two binary searches per row, and
         # 3^(m−1) rows (the box spans at most three cells of half its size elsewhere).
@@ -233,35 +285,7 @@ class CellList:
         d = Y[cand] - Y[:, None, :]
         inbox = jnp.all((d > lo[None, None]) & (d < hi[None, None]), axis=-1)
         ids = jnp.arange(N, dtype=jnp.int32)
-        inbox = inbox & found & (cand != ids[:, None])
-        count = jnp.sum(inbox, axis=1, dtype=jnp.int32)
-        # The first K candidates in slot order, by a running count and one scatter (a top_k or
-        # a row sort here costs 40 times more on the CPU, measured).
-        pos = jnp.cumsum(inbox, axis=1, dtype=jnp.int32) - 1
-        keep = inbox & (pos < K)
-        rows = jnp.broadcast_to(ids[:, None], pos.shape)
-        where = jnp.where(keep, pos, K)  # K: out of bounds, dropped
-        own = jnp.broadcast_to(ids[:, None], (N, K))
-        idx = own.at[rows, where].set(cand, mode="drop")
-        mask = jnp.arange(K)[None, :] < jnp.minimum(count, K)[:, None]
-        idx = idx.astype(jnp.int32)
-        occupancy = jnp.max(occ).astype(jnp.int32)
-        if self.edge_capacity is None:
-            return Neighbours(idx, mask, count, occupancy)
-        E = self.edge_capacity
-        flat = mask.reshape(-1)
-        at = jnp.where(flat, jnp.cumsum(flat) - 1, E)  # row-major: dst comes out sorted
-        src = jnp.zeros(E, jnp.int32).at[at].set(idx.reshape(-1), mode="drop")
-        dst = (
-            jnp.zeros(E, jnp.int32)
-            .at[at]
-            .set(jnp.repeat(jnp.arange(N, dtype=jnp.int32), K), mode="drop")
-        )
-        live = jnp.arange(E) < jnp.sum(flat)
-        # padding edges point at the last subsystem so that dst stays sorted
-        dst = jnp.where(live, dst, N - 1)
-        src = jnp.where(live, src, N - 1)
-        return Neighbours(idx, mask, count, occupancy, src, dst, live)
+        return cand, inbox & found & (cand != ids[:, None]), occ
 
     def needed(self, nb: Neighbours) -> tuple[int, int, int]:
         """(capacity, cell_capacity, edge_capacity) that would have held everything (host)."""
