@@ -174,7 +174,9 @@ def build_flat_to_state(sub: PureFeedbackSystem, coupling: Coupling | None) -> F
                 return carry.at[:, i].set(new), None
 
             init = _jet_series(lambda Xp, dp: _vmap_sub(own, P)(Xp, dp, P), (Xs, dS))
-            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0], P))
+            # Two rows per loop trip: a row at 10^5 costs 5 µs, not 7 to 18 (measured; 4 or 8
+            # rows compile longer and gain nothing more).
+            out, _ = jax.lax.scan(body, init, cpl.permutation(Xs[0, :, 0], P), unroll=2)
             return out
 
         def top_down(Xs: Array, dS: Array, P: Any, mask: Mask, nb: Nb) -> Array:
