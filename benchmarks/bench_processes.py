@@ -13,7 +13,8 @@ the XLA collective thunks (all-gather, all-reduce, collective-permute, all-to-al
 reduce-scatter) over the traced wall time. A collective's time includes waiting for the other
 member to arrive, so it is an upper bound on the transport, and the rest is compute.
 
-Prints one row per configuration and writes ``benchmarks/results/processes.json``: ms per
+Prints one row per configuration and writes ``benchmarks/results/processes.json``
+(``processes_n{N}.json`` for another N than 10^5): ms per
 step, µs per vehicle-step, compile, the collectives' share (per member), e_pos and the largest
 per-vehicle |Δ e_pos| against P = 1, and the machine's load (``uptime``) before and after.
 
@@ -179,7 +180,10 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row))
     out = {"runs": rows, "load_before": load_before, "load_after": uptime()}
-    name = "processes_quick.json" if args.quick else "processes.json"  # quick never overwrites
+    # quick never overwrites; another N than the default keeps its own file
+    name = "processes_quick.json" if args.quick else "processes.json"
+    if not args.quick and n != 100_000:
+        name = f"processes_n{n}.json"
     path = ROOT / "benchmarks" / "results" / name
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
