@@ -50,7 +50,9 @@ def rk4_stages(
 PlantStep = Callable[..., JointState]
 
 
-def plant_step(plant: Network, dt: float, probe: Field | None = None) -> PlantStep:
+def plant_step(
+    plant: Network, dt: float, probe: Field | None = None, *, blocked: bool = True
+) -> PlantStep:
     """The plant's step, shared by :func:`simulate` and the runtime's world:
     ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
 
@@ -60,6 +62,7 @@ def plant_step(plant: Network, dt: float, probe: Field | None = None) -> PlantSt
     With ``probe(Y, U) -> (N,) bool``: ``(X, ok)``, the probe and-ed over the step's
     intermediate points (:func:`rk4_stages`).
     A :class:`RemainderPlant` adds its remainder, held over the step or at every stage.
+    ``blocked``: sum a list's rows block by block (cache-sized; one device), else in one pass.
     """
     integrate: Callable[..., Any] = rk4_step if probe is None else partial(rk4_stages, probe=probe)
     _, _, field_p = plant.maps()
@@ -86,7 +89,8 @@ def plant_step(plant: Network, dt: float, probe: Field | None = None) -> PlantSt
             if nb is None or cpl is None:
                 return plus(field_p(Y, W, P, None, nb), Y, held, None)
             # Not under jet: the coupling may be summed block by block (cache-sized).
-            return plus(fbar(Y, W, P) + _sums.blocked_delta(cpl, Y, nb, P), Y, held, None)
+            delta = _sums.blocked_delta if blocked else _sums.neighbour_sum
+            return plus(fbar(Y, W, P) + delta(cpl, Y, nb, P), Y, held, None)
 
         return integrate(field, X, U, dt)
 

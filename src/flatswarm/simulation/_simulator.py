@@ -156,7 +156,11 @@ def simulate(
     if use:
         mesh = jax.sharding.Mesh(np.array(devices), ("agents",))
         X0 = place(X0, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("agents")))
-    loop = _compose(plant, controller, reference, dt, q, rec, dict(channels or {}), track)
+    # Sharded, the plant sums its rows in one pass: a loop over row blocks is not split
+    # over the devices, and its gathers cost a collective per block.
+    loop = _compose(
+        plant, controller, reference, dt, q, rec, dict(channels or {}), track, blocked=not use
+    )  # fmt: skip
     t_start = time.perf_counter()
     t0 = time.perf_counter()
     init = jax.jit(loop.init).lower(X0).compile()
@@ -235,6 +239,7 @@ def _compose(
     rec: Record,
     channels: dict[str, Channel],
     tracked: tuple[int, ...] | None = None,
+    blocked: bool = True,
 ) -> _Loop:
     """The loop, composed once from the options: no branch on them runs inside the scan."""
     P = plant.params
@@ -246,7 +251,7 @@ def _compose(
     def probe(Y: Array, U: Array) -> Array:  # in the region, or not finite (named as such)
         return region(Y, U, P) | ~jnp.all(jnp.isfinite(Y), axis=(1, 2))
 
-    step_plant = plant_step(plant, dt, probe)
+    step_plant = plant_step(plant, dt, probe, blocked=blocked)
     check_plant = plant_checks(plant)
     N = plant.n
     series = bool(rec.series)
