@@ -79,7 +79,7 @@ def measure(
     # needs a second look with a larger cell capacity.
     M = FIRST_CELL_CAPACITY
     while True:
-        # Counts alone: the list itself is not built (its compaction is half a search's cost).
+        # Counts alone (CellList.count): sizing needs no list, so none is compacted.
         count = jax.jit(cells.with_capacity(4, M).count)
         got = np.max(np.stack([np.asarray(count(Ys[s])) for s in range(Ys.shape[0])]), axis=0)
         need = (max(int(got[0]), 1), max(int(got[1]), 1), max(int(got[2]), 1))
