@@ -3,10 +3,10 @@
 A neighbour search marks which of its S candidate slots lie in the box, and the list keeps the
 first K of them in slot order. A running count and one scatter do that, but XLA's CPU scatter
 costs about 18 ns an element, and S is three or four times K. Here each row's marks are packed
-into 64-bit words, and the k-th kept slot is the k-th set bit: peeled off one lowest bit at a
-time from a single word, or, over several, found in its word by prefix bit counts and a binary
-search. Elementwise work on (N, K), which XLA fuses; the caller then gathers once. At 10^6 rows,
-39 slots and K = 11: 0.20 s against the scatter's 0.65 s (measured).
+into 64-bit words, and the k-th kept slot is the k-th set bit, found in its word by prefix bit
+counts and a binary search. Elementwise work on (N, K), which XLA fuses; the caller then
+gathers once. At 10^6 rows, 39 slots and K = 11: about 0.24 s against the scatter's 0.65 s
+(measured).
 """
 
 from __future__ import annotations
@@ -45,17 +45,6 @@ def first_true(keep: Array, K: int) -> tuple[Array, Array]:
         ],
         axis=1,
     )  # (N, W)
-    if W == 1:
-        # One word: peel off its lowest set bit min(K, S) times (cheaper than the search).
-        word, cols = words[:, 0], []
-        for _ in range(min(K, S)):
-            low = word & (~word + jnp.uint64(1))
-            cols.append(jnp.where(word != 0, jnp.bitwise_count(low - jnp.uint64(1)), _BITS))
-            word = word & (word - jnp.uint64(1))
-        got = jnp.stack(cols, axis=1).astype(jnp.int32)
-        got = jnp.pad(got, ((0, 0), (0, K - got.shape[1])), constant_values=_BITS)
-        valid = got < _BITS
-        return jnp.where(valid, got, 0), valid
     ks = jnp.arange(K, dtype=jnp.int32)[None, :]  # (1, K)
     counts = jnp.bitwise_count(words).astype(jnp.int32)
     cum = jnp.cumsum(counts, axis=1)  # (N, W)
