@@ -13,6 +13,7 @@ from flatswarm.cli._common import _reach
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
 from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach
+from flatswarm.simulation._plant import held_remainder
 from flatswarm.simulation._remainder import RemainderPlant
 from flatswarm.systems import downwash_coupling, load_quadrotor_params
 from flatswarm.systems._farfield import (
@@ -164,6 +165,9 @@ def test_plant_reach_words() -> None:
         ({"order": 3}, "'order' must be 2 or 4, got 3"),
         ({"order": True}, "'order' must be 2 or 4"),
         ({"hold": 1}, "'hold' must be true or false"),
+        ({"every": 0}, "'every' must be an integer >= 1, got 0"),
+        ({"every": 2.5}, "'every' must be an integer >= 1"),
+        ({"every": 10, "hold": False}, "'every' = 10 holds the field over steps, so it needs"),
         ({"margin": -1.0}, r"'margin' must be in \[0, 1e4\] m"),
         ({"max_cells": 4}, "'max_cells' must be an integer >= 16"),
     ],
@@ -171,6 +175,46 @@ def test_plant_reach_words() -> None:
 def test_options_are_checked(kw: dict[str, object], match: str) -> None:
     with pytest.raises(fs.FlatswarmError, match=f"far field option {match}"):
         FarFieldOptions(**kw)  # type: ignore[arg-type]
+
+
+def test_held_remainder_extrapolates_between_evaluations() -> None:
+    """every = 4: evaluated at steps 0, 4, 8 only, and extrapolated linearly in between from the
+    last two evaluations (held flat until there are two)."""
+
+    def rem(X: jnp.ndarray, P: object, alive: object = None) -> jnp.ndarray:
+        return X * X
+
+    base = sim.plant_network(Scenario(vehicles=2, columns=1), None)
+    plant = RemainderPlant(base.subsystem, n=2, coupling=base.coupling, params=base.params,
+                           validate=False, remainder=rem, every=4)  # fmt: skip
+    hold = held_remainder(plant)
+    assert hold is not None
+    last = jnp.zeros((2, 2, 4, 2))
+    got = []
+    for k in range(10):
+        X = jnp.full((2, 4, 2), float(k))  # the remainder of step k's state is k²
+        held, last = hold(X, jnp.asarray(k), last)
+        got.append(float(held[0, 0, 0]))
+    # steps 0–3 hold 0; 4–7 extrapolate 16 + j/4·(16 − 0); 8–9 64 + j/4·(64 − 16)
+    np.testing.assert_allclose(got, [0, 0, 0, 0, 16, 20, 24, 28, 64, 76], rtol=0, atol=1e-12)
+    assert held_remainder(base) is None
+    assert held_remainder(replace_every(plant, 1)) is None
+
+
+def replace_every(plant: RemainderPlant, every: int) -> RemainderPlant:
+    return RemainderPlant(plant.subsystem, n=plant.n, coupling=plant.coupling, params=plant.params,
+                          validate=False, remainder=plant.remainder, every=every)  # fmt: skip
+
+
+def test_far_field_every_ten_steps_tracks_every_step() -> None:
+    """The far field evaluated every 10 steps (0.1 s) and extrapolated moves approximate e_pos
+    at N = 64 by 0.2 % (measured)."""
+    sc = Scenario(vehicles=64, columns=8, spacing=2.0, column_spacing=2.0,
+                  controller="approximate", duration=1.0, plant_reach="far")  # fmt: skip
+    one = simulate(sc, far=FarFieldOptions(every=1)).e_pos
+    ten = simulate(sc, far=FarFieldOptions(every=10)).e_pos
+    assert abs(ten - one) <= 5e-3 * one, (ten, one)
+    assert ten != one  # the hold is in force
 
 
 def test_mesh_too_large_is_refused() -> None:

@@ -61,7 +61,8 @@ def plant_step(
     coupling vanishes and their state is frozen), as when a vehicle dies in flight.
     With ``probe(Y, U) -> (N,) bool``: ``(X, ok)``, the probe and-ed over the step's
     intermediate points (:func:`rk4_stages`).
-    A :class:`RemainderPlant` adds its remainder, held over the step or at every stage.
+    A :class:`RemainderPlant` adds its remainder, held over the step or at every stage; a given
+    ``held`` (N, r, m) is added in its place (a remainder held over several steps).
     ``blocked``: sum a list's rows block by block (cache-sized; one device), else in one pass.
     """
     integrate: Callable[..., Any] = rk4_step if probe is None else partial(rk4_stages, probe=probe)
@@ -77,9 +78,14 @@ def plant_step(
         return v + (held if held is not None else rem(Y, P, alive))
 
     def step(
-        X: JointState, U: JointInput, nb: Neighbours | None = None, alive: Array | None = None
+        X: JointState,
+        U: JointInput,
+        nb: Neighbours | None = None,
+        alive: Array | None = None,
+        held: Array | None = None,
     ) -> Any:
-        held = rem(X, P, alive) if rem is not None and hold else None
+        if held is None and rem is not None and hold:
+            held = rem(X, P, alive)
         if alive is not None:
             assert probe is None
             Xn = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
@@ -95,6 +101,31 @@ def plant_step(
         return integrate(field, X, U, dt)
 
     return step
+
+
+def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
+    """For a :class:`RemainderPlant` evaluated every ``every`` > 1 steps:
+    ``hold(X, k, last) -> (held, last)``, the remainder at step k's start for ``plant_step``'s
+    ``held``, and its last two evaluations (2, N, r, m), the loop's carry. Else None.
+
+    ``held`` is extrapolated linearly from the last two evaluations: second order in the hold,
+    where the last value alone would lag by up to every − 1 steps (at N = 64, every = 10: e_pos
+    −0.19 % against evaluating at every step, −1.0 % holding the last value)."""
+    if not isinstance(plant, RemainderPlant) or plant.remainder is None or plant.every <= 1:
+        return None
+    rem, P, every = plant.remainder, plant.params, plant.every
+
+    def hold(X: Array, k: Array, last: Array) -> tuple[Array, Array]:
+        j = k % every
+
+        def fresh() -> Array:
+            new = rem(X, P)
+            return jnp.stack([jnp.where(k == 0, new, last[1]), new])
+
+        last = jax.lax.cond(j == 0, fresh, lambda: last)
+        return last[1] + (j / every) * (last[1] - last[0]), last
+
+    return hold
 
 
 def plant_checks(plant: Network) -> Callable[..., tuple[Array, Array, Array]]:

@@ -29,10 +29,13 @@ class RemainderPlant(Network):
         remainder: the extra Δ; None: none (the plain network).
         hold: the plant's step evaluates it once, at the step's start, and holds it over the RK4
             stages (else at every stage).
+        every: with ``hold``, :func:`~flatswarm.simulation.simulate` evaluates it at every
+            ``every``-th step only and holds it in between (the runtime's world: every step).
     """
 
     remainder: Remainder | None = None
     hold: bool = True
+    every: int = 1
 
     def _build(self, P: Any) -> None:
         super()._build(P)
@@ -49,4 +52,5 @@ class RemainderPlant(Network):
         return RemainderPlant(
             self.subsystem, self.n, self.coupling, params=params, validate=self.validate,
             guard=self.guard, seed=self.seed, remainder=self.remainder, hold=self.hold,
+            every=self.every,
         )  # fmt: skip

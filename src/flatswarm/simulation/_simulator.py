@@ -29,7 +29,7 @@ from ..neighbours._cells import (
     mark_stale,
 )
 from ._finish import _NEVER, CHECKS, _controller_lists, finish
-from ._plant import plant_checks, plant_step
+from ._plant import held_remainder, plant_checks, plant_step
 from ._processes import agent_devices, place, to_host
 from ._record import MAX_RECORD_BYTES, Record
 from ._result import SimulationResult
@@ -252,6 +252,7 @@ def _compose(
         return region(Y, U, P) | ~jnp.all(jnp.isfinite(Y), axis=(1, 2))
 
     step_plant = plant_step(plant, dt, probe, blocked=blocked)
+    hold = held_remainder(plant)
     check_plant = plant_checks(plant)
     N = plant.n
     series = bool(rec.series)
@@ -279,6 +280,8 @@ def _compose(
             "move": jnp.asarray(0.0),
             "comm_over": jnp.asarray(False),
         }
+        if hold is not None:  # the remainder's last two evaluations (step 0 makes both)
+            acc["held"] = jnp.zeros((2, *X0.shape), X0.dtype)
         for name in channels:
             acc[f"min:{name}"] = jnp.asarray(jnp.inf)
             acc[f"max:{name}"] = jnp.asarray(-jnp.inf)
@@ -307,7 +310,8 @@ def _compose(
         with jax.named_scope("controller"):
             U, c, info = controller.step(c, k * dt, obs, reference(k * dt))
         with jax.named_scope("plant"):
-            Xn, reg_s = step_plant(X, U, nb)
+            held, last = (None, None) if hold is None else hold(X, k, acc["held"])
+            Xn, reg_s = step_plant(X, U, nb, held=held)
         if pc is not None:
             assert cells is not None
             pc = mark_stale(cells, pc, Xn[:, 0])
@@ -344,6 +348,8 @@ def _compose(
             "move": jnp.max(jnp.linalg.norm(boxed(Xn[:, 0]) - boxed(X[:, 0]), axis=-1)),
             "comm_over": acc["comm_over"] | info.get("comm_over", jnp.asarray(False)),
         }
+        if last is not None:
+            new_acc["held"] = last
         out: dict[str, Array] = {"messages": jnp.sum(comm)}
         # A controller's own per-step scalars (e.g. an NMPC's solve time), always kept: (K,).
         diag: dict[str, Array] = info.get("diag", {})  # type: ignore[assignment]
@@ -366,7 +372,7 @@ def _compose(
 
     def reductions(carry: Any) -> dict[str, Array]:
         _, c, pc, acc = carry
-        red = {f"acc:{k}": v for k, v in acc.items()}
+        red = {f"acc:{k}": v for k, v in acc.items() if k != "held"}
         if pc is not None:
             red["nb:plant"] = pc.stats
         for name, stats in controller.list_stats(c).items():

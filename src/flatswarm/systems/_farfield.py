@@ -42,13 +42,20 @@ class FarFieldOptions:
     """How the far field's mesh is laid out.
 
     Attributes:
-        cell: (h_x, h_y) [m], the mesh spacing; the error grows like h² (0.25 m: 5e-4 of the
-            largest force at N = 4096).
+        cell: (h_x, h_y) [m], the mesh spacing; the error grows about like h³ here (5.5e-4 of
+            the largest force at N = 4096 at 0.25 m, 5.4e-3 at 0.5 m).
         order: points per axis of the spreading and interpolation stencil: 2 (cloud-in-cell,
             bilinear) or 4 (cubic Lagrange, the default: 5x more accurate at 0.25 m).
         hold: evaluate the far field once per step, at its start, and hold it over the RK4
             stages (default; 4x cheaper, and it moves by about v·τ over a kernel that varies
             on metres), or at every stage.
+        every: evaluate it at the start of every ``every``-th step only (default 10: 0.1 s at
+            the 0.01 s step), extrapolated linearly from its last two evaluations in between: a
+            multiple-time-step scheme, as molecular dynamics uses for its slow forces. The far
+            field moves with the formation's shape, which changes over tenths of a second (N =
+            256: e_pos −0.008 % against every step). Needs ``hold``; 1: at every step.
+            :func:`~flatswarm.experiments.simulate` honours it; the runtime's world evaluates
+            it at every step.
         margin: room [m] on each side of the run's extent along the reference, for the
             vehicles' deviation from it; a vehicle beyond the mesh gets a NaN far field, which the
             simulator reports as non-finite.
@@ -58,6 +65,7 @@ class FarFieldOptions:
     cell: tuple[float, float] = (0.25, 0.25)
     order: int = 4
     hold: bool = True
+    every: int = 10
     margin: float = 4.0
     max_cells: int = 2**23
 
@@ -78,6 +86,14 @@ class FarFieldOptions:
         if not isinstance(self.hold, bool):
             raise FlatswarmError(
                 f"far field option 'hold' must be true or false, got {self.hold!r}"
+            )
+        e = self.every
+        if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 1 <= e <= 10**6:
+            raise FlatswarmError(f"far field option 'every' must be an integer >= 1, got {e!r}")
+        if e > 1 and not self.hold:
+            raise FlatswarmError(
+                f"far field option 'every' = {e} holds the field over steps, so it needs 'hold' "
+                "true (held over each step's stages)"
             )
         m = self.margin
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1e4:
@@ -166,17 +182,24 @@ class FarField:
         c = jnp.where(inside[:, None], c, lo)
         f = u - jnp.floor(u)
         sx, sy = _stencil(f[:, 0], order), _stencil(f[:, 1], order)
-        rho = jnp.zeros((Mx, My), pos.dtype)
-        for a, wa in sx:
-            for b, wb in sy:
-                rho = rho.at[c[:, 0] + a, c[:, 1] + b].add(jnp.where(inside, wa * wb * w, 0.0))
-        grid = jnp.fft.irfft2(jnp.fft.rfft2(rho, self.padded) * self.kernel_hat, self.padded)
-        grid = grid[:Mx, :My]
-        out = jnp.zeros(pos.shape[0], pos.dtype)
-        for a, wa in sx:
-            for b, wb in sy:
-                out = out + wa * wb * grid[c[:, 0] + a, c[:, 1] + b]
+        # One scatter of all the stencil's points: a scatter per point copies the mesh each time.
+        wts = jnp.stack([wa * wb for _, wa in sx for _, wb in sy])  # (order², N)
+        ix = jnp.stack([c[:, 0] + a for a, _ in sx for _ in sy])
+        iy = jnp.stack([c[:, 1] + b for _ in sx for b, _ in sy])
+        src = jnp.where(inside[None], wts * w[None], 0.0)
+        rho = jnp.zeros((Mx, My), pos.dtype).at[ix, iy].add(src)
+        grid = self._convolve(rho)
+        out = jnp.sum(wts * grid[ix, iy], axis=0)
         return jnp.where(inside, out, jnp.nan)
+
+    def _convolve(self, rho: Array) -> Array:
+        """Σ_c' G(c' − c)·ρ[c'] on the mesh, by FFT over the padded grid. The rows beyond M_x
+        are zero going in and discarded coming out, so the transform along y runs on M_x rows
+        only, both ways (a quarter of the work of a full rfft2 and irfft2)."""
+        (Mx, My), (Sx, Sy) = self.shape, self.padded
+        A = jnp.fft.fft(jnp.fft.rfft(rho, n=Sy, axis=1), n=Sx, axis=0)
+        B = jnp.fft.ifft(A * self.kernel_hat, axis=0)[:Mx]
+        return jnp.fft.irfft(B, n=Sy, axis=1)[:, :My]
 
     def __call__(self, X: Array, P: Any, alive: Array | None = None) -> Array:
         """The far field's part of Δ(X), (N, r, m): F/m on the vertical velocity (order 2)."""
