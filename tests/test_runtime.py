@@ -36,6 +36,7 @@ from flatswarm.runtime import (
 from flatswarm.runtime._exchange import lost
 from flatswarm.runtime._messages import WORLD
 from flatswarm.runtime._transport import free_endpoint
+from flatswarm.systems import FarFieldOptions
 
 LAY = Layouts(r=4, m=2, q=0, K=3)
 
@@ -425,6 +426,20 @@ def test_fly_altitude_order_through_an_overtake() -> None:
     assert z[0, 0] > z[0, 1] and z[-1, 1] > z[-1, 0]  # the order did swap
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert res.e_pos <= 1e-3 and res.stats["lockstep_complete"] is True
+
+
+@pytest.mark.slow
+def test_fly_far_field_matches_simulate() -> None:
+    """The world holds a far field evaluated every 10 steps as ``simulate`` does (50 ticks: the
+    hold and its extrapolation are in force)."""
+    sc = Scenario(vehicles=4, columns=2, spacing=2.0, column_spacing=2.0, plant_reach="far",
+                  controller="approximate", duration=0.5)  # fmt: skip
+    res = fly(scenario_setup(sc))
+    ref = simulate(sc, record=True)
+    assert res.states.shape == ref.states.shape == (50, 4, 4, 2)
+    assert np.max(np.abs(res.states - ref.states)) <= 1e-9
+    every_step = simulate(sc, record=True, far=FarFieldOptions(every=1))
+    assert np.max(np.abs(every_step.states - ref.states)) > 1e-6  # the hold is in force (1e-4)
 
 
 # -- any Setup: 3D quadrotors and a user's network -----------------------------------------

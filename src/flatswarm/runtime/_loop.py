@@ -30,6 +30,7 @@ def fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
     n, steps, dt, K = prog.n, prog.steps, prog.dt, prog.K
     armed = armed.copy()
     U_last = np.zeros((n, prog.m))
+    far = None  # a far field's last two evaluations (Program.world_tick)
     states = np.zeros((steps, n, prog.r, prog.m))
     inputs = np.zeros((steps, n, prog.m))
     errors = np.full((steps, n), np.nan)
@@ -110,7 +111,8 @@ def fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
                 missed_at.append([k, a])
         t_s = time.monotonic()
         prof["wait"] += t_s - t_w
-        out = prog.world_tick(X, U, armed, k, bool(armed.all()))
+        out = prog.world_tick(X, U, armed, k, bool(armed.all()), far)
+        far = out["last"]
         Xn, chk = out["X"], out["checks"]
         bad = np.flatnonzero(armed & ~np.all(chk, axis=1))
         if bad.size:

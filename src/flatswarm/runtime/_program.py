@@ -32,7 +32,7 @@ from ..control._measurement import AccelerometerObserver, Observation, ObserverS
 from ..model._flatmap import build_flat_outputs
 from ..model._graph import one_hop
 from ..model._network import Network
-from ..simulation._plant import plant_checks, plant_step
+from ..simulation._plant import held_remainder, plant_checks, plant_step
 from ..simulation._setup import Setup
 from ._checks import check_setup
 from ._membership import member_sets
@@ -230,20 +230,27 @@ class Program:
 
         return jax.device_get(self._cached("world_view", f)(X, alive))
 
-    def world_tick(self, X: Any, U: Any, alive: Any, k: int, everyone: bool) -> dict[str, Any]:
+    def world_tick(
+        self, X: Any, U: Any, alive: Any, k: int, everyone: bool, last: Any = None
+    ) -> dict[str, Any]:
         """One world tick, fused into one compiled call: X after one period under U held
         (``simulate``'s plant step; with ``everyone`` False the dead are removed: their coupling
         vanishes and their state is frozen), its checks (N, 3) (finite, in the coupling's
         domain, in the region), the tracking errors (N,) and the next :meth:`world_view`, as
-        read-only numpy arrays."""
+        read-only numpy arrays. A remainder evaluated every few steps (a far field's
+        ``every``) is held as ``simulate`` holds it: ``last`` is the previous tick's
+        ``"last"`` (None at tick 0)."""
         name = "world_tick" if everyone else "world_tick_alive"
         fn = self._jit.get(name)
         if fn is None:
             step, checks = plant_step(self.plant, self.dt), plant_checks(self.plant)
+            hold = held_remainder(self.plant)
             track = self.setup.tracked
 
-            def f(X: Any, U: Any, alive: Any, k: Any) -> dict[str, Any]:
-                Xn = step(X, U, None, None if everyone else alive)
+            def f(X: Any, U: Any, alive: Any, k: Any, last: Any) -> dict[str, Any]:
+                some = None if everyone else alive
+                held, last = (None, last) if hold is None else hold(X, k, last, some)
+                Xn = step(X, U, None, some, held=held)
                 gap = Xn[:, 0] - self.setup.reference((k + 1) * self.dt)[0][:, 0]
                 if track is not None:
                     gap = gap[:, jnp.asarray(track)]
@@ -251,12 +258,15 @@ class Program:
                 return {
                     "X": Xn, "checks": jnp.stack(checks(Xn, U), axis=1),
                     "errors": jnp.linalg.norm(gap, axis=-1),
-                    "ids": ids, "counts": counts, "truth": self._truth(Xn),
+                    "ids": ids, "counts": counts, "truth": self._truth(Xn), "last": last,
                 }  # fmt: skip
 
             fn = self._cached(name, f)
+        if last is None:
+            n, r, m = np.shape(X)
+            last = np.zeros((2, n, r, m) if held_remainder(self.plant) else (0,))
         # each output as a numpy view of its buffer (jax.device_get costs 7x more here)
-        return {key: np.asarray(val) for key, val in fn(X, U, alive, np.int32(k)).items()}
+        return {key: np.asarray(val) for key, val in fn(X, U, alive, np.int32(k), last).items()}
 
     def failure_text(self, checks: np.ndarray, i: int, t: float) -> str:
         """What a failed world check means, in the Setup's own words (its region and domain

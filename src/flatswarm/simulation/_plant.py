@@ -105,8 +105,9 @@ def plant_step(
 
 def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
     """For a :class:`RemainderPlant` evaluated every ``every`` > 1 steps:
-    ``hold(X, k, last) -> (held, last)``, the remainder at step k's start for ``plant_step``'s
-    ``held``, and its last two evaluations (2, N, r, m), the loop's carry. Else None.
+    ``hold(X, k, last, alive=None) -> (held, last)``, the remainder at step k's start for
+    ``plant_step``'s ``held``, and its last two evaluations (2, N, r, m), the loop's carry
+    (``simulate``'s scan, the runtime world's tick). Else None.
 
     ``held`` is extrapolated linearly from the last two evaluations: second order in the hold,
     where the last value alone would lag by up to every − 1 steps (at N = 64, every = 10: e_pos
@@ -115,11 +116,11 @@ def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
         return None
     rem, P, every = plant.remainder, plant.params, plant.every
 
-    def hold(X: Array, k: Array, last: Array) -> tuple[Array, Array]:
+    def hold(X: Array, k: Array, last: Array, alive: Array | None = None) -> tuple[Array, Array]:
         j = k % every
 
         def fresh() -> Array:
-            new = rem(X, P)
+            new = rem(X, P, alive)
             return jnp.stack([jnp.where(k == 0, new, last[1]), new])
 
         last = jax.lax.cond(j == 0, fresh, lambda: last)

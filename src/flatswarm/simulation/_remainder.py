@@ -30,7 +30,7 @@ class RemainderPlant(Network):
         hold: the plant's step evaluates it once, at the step's start, and holds it over the RK4
             stages (else at every stage).
         every: with ``hold``, :func:`~flatswarm.simulation.simulate` evaluates it at every
-            ``every``-th step only and holds it in between (the runtime's world: every step).
+            ``every``-th step only and holds it in between, as the runtime's world does.
     """
 
     remainder: Remainder | None = None

@@ -54,8 +54,8 @@ class FarFieldOptions:
             multiple-time-step scheme, as molecular dynamics uses for its slow forces. The far
             field moves with the formation's shape, which changes over tenths of a second (N =
             256: e_pos −0.008 % against every step). Needs ``hold``; 1: at every step.
-            :func:`~flatswarm.experiments.simulate` honours it; the runtime's world evaluates
-            it at every step.
+            :func:`~flatswarm.experiments.simulate` and the runtime's world (``fly``) both
+            honour it.
         margin: room [m] on each side of the run's extent along the reference, for the
             vehicles' deviation from it; a vehicle beyond the mesh gets a NaN far field, which the
             simulator reports as non-finite.
