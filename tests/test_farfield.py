@@ -167,7 +167,7 @@ def test_plant_reach_words() -> None:
         ({"hold": 1}, "'hold' must be true or false"),
         ({"every": 0}, "'every' must be an integer >= 1, got 0"),
         ({"every": 2.5}, "'every' must be an integer >= 1"),
-        ({"every": 10, "hold": False}, "'every' = 10 holds the field over steps, so it needs"),
+        ({"hold": False}, "'hold' = false evaluates it at every RK4 stage, so 'every' must be 1"),
         ({"margin": -1.0}, r"'margin' must be in \[0, 1e4\] m"),
         ({"max_cells": 4}, "'max_cells' must be an integer >= 16"),
     ],

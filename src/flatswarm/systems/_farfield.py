@@ -92,8 +92,8 @@ class FarFieldOptions:
             raise FlatswarmError(f"far field option 'every' must be an integer >= 1, got {e!r}")
         if e > 1 and not self.hold:
             raise FlatswarmError(
-                f"far field option 'every' = {e} holds the field over steps, so it needs 'hold' "
-                "true (held over each step's stages)"
+                f"far field option 'hold' = false evaluates it at every RK4 stage, so 'every' "
+                f"must be 1, got {e} (its default, 10, holds it over steps)"
             )
         m = self.margin
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1e4:
