@@ -165,9 +165,9 @@ def test_plant_reach_words() -> None:
         ({"order": 3}, "'order' must be 2 or 4, got 3"),
         ({"order": True}, "'order' must be 2 or 4"),
         ({"hold": 1}, "'hold' must be true or false"),
-        ({"every": 0}, "'every' must be an integer >= 1, got 0"),
-        ({"every": 2.5}, "'every' must be an integer >= 1"),
-        ({"hold": False}, "'hold' = false evaluates it at every RK4 stage, so 'every' must be 1"),
+        ({"every": 0}, r"'every' must be an integer in \[1, 10\^6\], got 0"),
+        ({"every": 2.5}, "'every' must be an integer in"),
+        ({"every": 10, "hold": False}, "'every' = 10 holds the field over steps, but 'hold' ="),
         ({"margin": -1.0}, r"'margin' must be in \[0, 1e4\] m"),
         ({"max_cells": 4}, "'max_cells' must be an integer >= 16"),
     ],
@@ -175,6 +175,11 @@ def test_plant_reach_words() -> None:
 def test_options_are_checked(kw: dict[str, object], match: str) -> None:
     with pytest.raises(fs.FlatswarmError, match=f"far field option {match}"):
         FarFieldOptions(**kw)  # type: ignore[arg-type]
+
+
+def test_every_defaults_to_the_hold() -> None:
+    assert FarFieldOptions().every == 10 and FarFieldOptions(hold=False).every == 1
+    assert FarFieldOptions(every=3).every == 3
 
 
 def test_held_remainder_extrapolates_between_evaluations() -> None:
@@ -197,8 +202,19 @@ def test_held_remainder_extrapolates_between_evaluations() -> None:
         got.append(float(held[0, 0, 0]))
     # steps 0–3 hold 0; 4–7 extrapolate 16 + j/4·(16 − 0); 8–9 64 + j/4·(64 − 16)
     np.testing.assert_allclose(got, [0, 0, 0, 0, 16, 20, 24, 28, 64, 76], rtol=0, atol=1e-12)
+    # a reset (a vehicle removed in the world) at step 6 evaluates now and holds flat: 36, 36;
+    # step 8 evaluates as due, and step 9 extrapolates from 36 and 64
+    got, last = [], jnp.zeros((2, 2, 4, 2))
+    for k in range(10):
+        X = jnp.full((2, 4, 2), float(k))
+        held, last = hold(X, jnp.asarray(k), last, None, jnp.asarray(k == 6))
+        got.append(float(held[0, 0, 0]))
+    np.testing.assert_allclose(got[5:], [20, 36, 36, 64, 71], rtol=0, atol=1e-12)
     assert held_remainder(base) is None
     assert held_remainder(replace_every(plant, 1)) is None
+    unheld = RemainderPlant(plant.subsystem, n=2, coupling=plant.coupling, params=plant.params,
+                            validate=False, remainder=rem, hold=False, every=4)  # fmt: skip
+    assert held_remainder(unheld) is None  # at every stage: nothing held over steps
 
 
 def replace_every(plant: RemainderPlant, every: int) -> RemainderPlant:

@@ -31,6 +31,7 @@ def fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
     armed = armed.copy()
     U_last = np.zeros((n, prog.m))
     far = None  # a far field's last two evaluations (Program.world_tick)
+    far_armed: np.ndarray | None = None
     states = np.zeros((steps, n, prog.r, prog.m))
     inputs = np.zeros((steps, n, prog.m))
     errors = np.full((steps, n), np.nan)
@@ -111,6 +112,9 @@ def fly_loop(world: _World, crew: Crew, prog: Program, opt: FlightOptions,
                 missed_at.append([k, a])
         t_s = time.monotonic()
         prof["wait"] += t_s - t_w
+        if far_armed is None or not np.array_equal(far_armed, armed):
+            far = None  # a removed vehicle's wake must leave the held far field now
+        far_armed = armed.copy()
         out = prog.world_tick(X, U, armed, k, bool(armed.all()), far)
         far = out["last"]
         Xn, chk = out["X"], out["checks"]

@@ -239,7 +239,7 @@ class Program:
         domain, in the region), the tracking errors (N,) and the next :meth:`world_view`, as
         read-only numpy arrays. A remainder evaluated every few steps (a far field's
         ``every``) is held as ``simulate`` holds it: ``last`` is the previous tick's
-        ``"last"`` (None at tick 0)."""
+        ``"last"``; None evaluates it afresh (tick 0, or after a vehicle was removed)."""
         name = "world_tick" if everyone else "world_tick_alive"
         fn = self._jit.get(name)
         if fn is None:
@@ -247,9 +247,9 @@ class Program:
             hold = held_remainder(self.plant)
             track = self.setup.tracked
 
-            def f(X: Any, U: Any, alive: Any, k: Any, last: Any) -> dict[str, Any]:
+            def f(X: Any, U: Any, alive: Any, k: Any, last: Any, reset: Any) -> dict[str, Any]:
                 some = None if everyone else alive
-                held, last = (None, last) if hold is None else hold(X, k, last, some)
+                held, last = (None, last) if hold is None else hold(X, k, last, some, reset)
                 Xn = step(X, U, None, some, held=held)
                 gap = Xn[:, 0] - self.setup.reference((k + 1) * self.dt)[0][:, 0]
                 if track is not None:
@@ -262,11 +262,13 @@ class Program:
                 }  # fmt: skip
 
             fn = self._cached(name, f)
+        reset = last is None
         if last is None:
             n, r, m = np.shape(X)
             last = np.zeros((2, n, r, m) if held_remainder(self.plant) else (0,))
         # each output as a numpy view of its buffer (jax.device_get costs 7x more here)
-        return {key: np.asarray(val) for key, val in fn(X, U, alive, np.int32(k), last).items()}
+        out = fn(X, U, alive, np.int32(k), last, np.bool_(reset))
+        return {key: np.asarray(val) for key, val in out.items()}
 
     def failure_text(self, checks: np.ndarray, i: int, t: float) -> str:
         """What a failed world check means, in the Setup's own words (its region and domain

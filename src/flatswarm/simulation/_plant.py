@@ -104,26 +104,36 @@ def plant_step(
 
 
 def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
-    """For a :class:`RemainderPlant` evaluated every ``every`` > 1 steps:
-    ``hold(X, k, last, alive=None) -> (held, last)``, the remainder at step k's start for
-    ``plant_step``'s ``held``, and its last two evaluations (2, N, r, m), the loop's carry
-    (``simulate``'s scan, the runtime world's tick). Else None.
+    """For a :class:`RemainderPlant` held (``hold``) and evaluated every ``every`` > 1 steps:
+    ``hold(X, k, last, alive=None, reset=False) -> (held, last)``, the remainder at step k's
+    start for ``plant_step``'s ``held``, and its last two evaluations (2, N, r, m), the loop's
+    carry (``simulate``'s scan, the runtime world's tick). Else None.
+
+    ``reset`` (a traced bool) evaluates it now and holds it flat until the next evaluation, as
+    at k = 0: the world resets it when a vehicle is removed, whose wake would otherwise stay in
+    the held value and then in its slope. (The next interval's slope then spans fewer than
+    ``every`` steps, so it is under-estimated, never over.)
 
     ``held`` is extrapolated linearly from the last two evaluations: second order in the hold,
     where the last value alone would lag by up to every − 1 steps (at N = 64, every = 10: e_pos
     −0.19 % against evaluating at every step, −1.0 % holding the last value)."""
-    if not isinstance(plant, RemainderPlant) or plant.remainder is None or plant.every <= 1:
+    if not isinstance(plant, RemainderPlant) or plant.remainder is None:
+        return None
+    if not plant.hold or plant.every <= 1:
         return None
     rem, P, every = plant.remainder, plant.params, plant.every
 
-    def hold(X: Array, k: Array, last: Array, alive: Array | None = None) -> tuple[Array, Array]:
+    def hold(
+        X: Array, k: Array, last: Array, alive: Array | None = None, reset: Any = False
+    ) -> tuple[Array, Array]:
         j = k % every
+        first = (k == 0) | reset
 
         def fresh() -> Array:
             new = rem(X, P, alive)
-            return jnp.stack([jnp.where(k == 0, new, last[1]), new])
+            return jnp.stack([jnp.where(first, new, last[1]), new])
 
-        last = jax.lax.cond(j == 0, fresh, lambda: last)
+        last = jax.lax.cond((j == 0) | first, fresh, lambda: last)
         return last[1] + (j / every) * (last[1] - last[0]), last
 
     return hold

@@ -49,13 +49,13 @@ class FarFieldOptions:
         hold: evaluate the far field once per step, at its start, and hold it over the RK4
             stages (default; 4x cheaper, and it moves by about v·τ over a kernel that varies
             on metres), or at every stage.
-        every: evaluate it at the start of every ``every``-th step only (default 10: 0.1 s at
-            the 0.01 s step), extrapolated linearly from its last two evaluations in between: a
-            multiple-time-step scheme, as molecular dynamics uses for its slow forces. The far
-            field moves with the formation's shape, which changes over tenths of a second (N =
-            256: e_pos −0.008 % against every step). Needs ``hold``; 1: at every step.
-            :func:`~flatswarm.experiments.simulate` and the runtime's world (``fly``) both
-            honour it.
+        every: evaluate it at the start of every ``every``-th step only (default: 10 under
+            ``hold``, 0.1 s at the 0.01 s step; else 1), extrapolated linearly from its last
+            two evaluations in between: a multiple-time-step scheme, as molecular dynamics uses
+            for its slow forces. The far field moves with the formation's shape, which changes
+            over tenths of a second (N = 256: e_pos −0.008 % against every step). Needs
+            ``hold``. :func:`~flatswarm.experiments.simulate` and the runtime's world (``fly``)
+            both honour it.
         margin: room [m] on each side of the run's extent along the reference, for the
             vehicles' deviation from it; a vehicle beyond the mesh gets a NaN far field, which the
             simulator reports as non-finite.
@@ -65,7 +65,7 @@ class FarFieldOptions:
     cell: tuple[float, float] = (0.25, 0.25)
     order: int = 4
     hold: bool = True
-    every: int = 10
+    every: int | None = None
     margin: float = 4.0
     max_cells: int = 2**23
 
@@ -88,13 +88,18 @@ class FarFieldOptions:
                 f"far field option 'hold' must be true or false, got {self.hold!r}"
             )
         e = self.every
+        if e is None:  # the default: 10 steps under hold, else every stage of every step
+            e = 10 if self.hold else 1
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or not 1 <= e <= 10**6:
-            raise FlatswarmError(f"far field option 'every' must be an integer >= 1, got {e!r}")
+            raise FlatswarmError(
+                f"far field option 'every' must be an integer in [1, 10^6], got {e!r}"
+            )
         if e > 1 and not self.hold:
             raise FlatswarmError(
-                f"far field option 'hold' = false evaluates it at every RK4 stage, so 'every' "
-                f"must be 1, got {e} (its default, 10, holds it over steps)"
+                f"far field option 'every' = {e} holds the field over steps, but 'hold' = false "
+                "evaluates it at every RK4 stage: give one of them"
             )
+        object.__setattr__(self, "every", int(e))
         m = self.margin
         if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1e4:
             raise FlatswarmError(f"far field option 'margin' must be in [0, 1e4] m, got {m!r}")
@@ -195,7 +200,8 @@ class FarField:
     def _convolve(self, rho: Array) -> Array:
         """Σ_c' G(c' − c)·ρ[c'] on the mesh, by FFT over the padded grid. The rows beyond M_x
         are zero going in and discarded coming out, so the transform along y runs on M_x rows
-        only, both ways (a quarter of the work of a full rfft2 and irfft2)."""
+        only, both ways: it halves (M_x ≈ S_x/2), which saves about a quarter of a full rfft2
+        and irfft2."""
         (Mx, My), (Sx, Sy) = self.shape, self.padded
         A = jnp.fft.fft(jnp.fft.rfft(rho, n=Sy, axis=1), n=Sx, axis=0)
         B = jnp.fft.ifft(A * self.kernel_hat, axis=0)[:Mx]
