@@ -428,17 +428,25 @@ def test_fly_altitude_order_through_an_overtake() -> None:
     assert res.e_pos <= 1e-3 and res.stats["lockstep_complete"] is True
 
 
-@pytest.mark.slow
-def test_fly_far_field_matches_simulate() -> None:
-    """The world holds a far field evaluated every 10 steps as ``simulate`` does (50 ticks: the
-    hold and its extrapolation are in force)."""
+def test_world_holds_the_far_field_as_simulate_does() -> None:
+    """The world's plant (``Program.world_tick``, what ``fly``'s loop calls each tick, carrying
+    ``last``) under a far field evaluated every 10 steps, fed simulate's own inputs: simulate's
+    states to 1e-9 over 50 ticks, the hold and its extrapolation in force. In process: a fly
+    run of its own beside the real-time tests starved them on two cores."""
+    from flatswarm.runtime._program import Program
+
     sc = Scenario(vehicles=4, columns=2, spacing=2.0, column_spacing=2.0, plant_reach="far",
                   controller="approximate", duration=0.5)  # fmt: skip
-    res = fly(scenario_setup(sc))
-    ref = simulate(sc, record=True)
-    assert res.states.shape == ref.states.shape == (50, 4, 4, 2)
-    assert np.max(np.abs(res.states - ref.states)) <= 1e-9
-    every_step = simulate(sc, record=True, far=FarFieldOptions(every=1))
+    ref = simulate(sc, record=True).result
+    prog = Program(scenario_setup(sc), 4)
+    X, last, alive = prog.initial_state(), None, np.ones(4, bool)
+    worst = 0.0
+    for k in range(50):
+        out = prog.world_tick(X, ref.inputs[k], alive, k, True, last)
+        X, last = out["X"], out["last"]
+        worst = max(worst, float(np.max(np.abs(X - ref.states[k]))))
+    assert last.shape == (2, 4, 4, 2) and worst <= 1e-9, worst
+    every_step = simulate(sc, record=True, far=FarFieldOptions(every=1)).result
     assert np.max(np.abs(every_step.states - ref.states)) > 1e-6  # the hold is in force (1e-4)
 
 
