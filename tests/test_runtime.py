@@ -431,8 +431,8 @@ def test_fly_altitude_order_through_an_overtake() -> None:
 def test_world_holds_the_far_field_as_simulate_does() -> None:
     """The world's plant (``Program.world_tick``, what ``fly``'s loop calls each tick, carrying
     ``last``) under a far field evaluated every 10 steps, fed simulate's own inputs: simulate's
-    states to 1e-9 over 50 ticks, the hold and its extrapolation in force. In process: a fly
-    run of its own beside the real-time tests starved them on two cores."""
+    states to 1e-9 over 50 ticks, the hold and its extrapolation in force. In process: with a
+    fly run of its own beside it, the real-time garbage test failed once on two cores."""
     from flatswarm.runtime._program import Program
 
     sc = Scenario(vehicles=4, columns=2, spacing=2.0, column_spacing=2.0, plant_reach="far",
