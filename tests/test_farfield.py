@@ -13,6 +13,7 @@ from flatswarm.cli._common import _reach
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
 from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach
+from flatswarm.simulation import _plant as plant_module
 from flatswarm.simulation._plant import held_remainder
 from flatswarm.simulation._remainder import RemainderPlant
 from flatswarm.systems import downwash_coupling, load_quadrotor_params
@@ -123,15 +124,22 @@ def test_far_plant_trims_for_the_far_field() -> None:
     assert not isinstance(near, RemainderPlant)
 
 
-def test_truncated_is_todays_plant_bit_for_bit() -> None:
-    """``plant_reach="truncated"`` is the plant "auto" gives above 256 vehicles (these numbers
-    are that plant's, computed before the far field existed)."""
+def test_truncated_is_todays_plant_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``plant_reach="truncated"`` is the plant "auto" gives above 256 vehicles: with RK4 at
+    every stage these are that plant's numbers, computed before the far field existed; the
+    default step (its coupling at two stages of four) moves them by 1e-4 of e_pos."""
     sc = Scenario(vehicles=300, columns=10, spacing=2.0, column_spacing=2.0, duration=0.2,
                   controller="approximate", plant_reach="truncated")  # fmt: skip
+    split = simulate(sc)
+    monkeypatch.setattr(plant_module, "splits", lambda plant: False)
     res = simulate(sc)
     assert res.e_pos == 1.0850542658394097e-05
     assert res.e_max == 5.189333849386912e-05
     assert float(res.e_pos_per_vehicle.sum()) == 0.0032551627975182292
+    assert split.e_pos != res.e_pos
+    assert abs(split.e_pos / res.e_pos - 1.0) < 2e-4  # measured 1.05e-4
+    d = np.abs(np.asarray(split.e_pos_per_vehicle) - np.asarray(res.e_pos_per_vehicle))
+    assert d.max() < 1e-8  # m; measured 2.2e-9
 
 
 def test_plant_reach_words() -> None:

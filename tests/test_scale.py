@@ -17,8 +17,10 @@ import pytest
 import flatswarm as fs
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
+from flatswarm.experiments._setups import crossing_setup
 from flatswarm.model import _graph, _sums
 from flatswarm.neighbours._cells import CellList, all_others
+from flatswarm.simulation import _plant as plant_module
 from flatswarm.systems import (
     downwash_coupling,
     downwash_tail_bound,
@@ -221,25 +223,67 @@ def test_tail_bound_holds() -> None:
 
 
 @pytest.mark.slow
-def test_truncated_plant_at_256_against_all_pairs() -> None:
+def test_truncated_plant_at_256_against_all_pairs(monkeypatch: pytest.MonkeyPatch) -> None:
     """The default reach keeps the near field only: at N = 256 (16 x 16, 2 m) it changes e_pos
-    by the amount docs/swarm_scale.md states; a reach that covers the formation changes nothing."""
+    by the amount docs/swarm_scale.md states; a reach that covers the formation changes nothing
+    (with RK4 at every stage, as all pairs integrate: the lists' default step evaluates the
+    coupling at two stages of four, which moves e_pos per vehicle by 2e-6 of itself)."""
     base = {"vehicles": 256, "columns": 16, "spacing": 2.0, "column_spacing": 2.0,
             "controller": "approximate"}  # fmt: skip
     full = simulate(Scenario(**base, plant_reach="all"))
     near = simulate(Scenario(**base, plant_reach=(2.75, 4.75)))
     assert 0.3 * full.e_pos <= near.e_pos <= full.e_pos  # docs/swarm_scale.md: 0.080 against 0.144
+    wide_split = simulate(Scenario(**base, plant_reach=(80.0, 80.0)))
+    np.testing.assert_allclose(wide_split.e_pos_per_vehicle, full.e_pos_per_vehicle, rtol=1e-5)
+    monkeypatch.setattr(plant_module, "splits", lambda plant: False)
     wide = simulate(Scenario(**base, plant_reach=(80.0, 80.0)))
     np.testing.assert_allclose(wide.e_pos_per_vehicle, full.e_pos_per_vehicle, rtol=1e-9)
 
 
-def test_truncated_plant_quick() -> None:
-    """Neighbour lists change nothing when the reach covers the formation; a short reach drops
-    only the far field, which is smaller than the near field it keeps."""
+def test_split_step_is_second_order_in_the_coupling() -> None:
+    """A list-summed plant's step evaluates the coupling at two RK4 stages of four
+    (``rk4_split``): against 64 RK4 substeps its one-step error falls 8x when dt halves (local
+    O(dt³): second order), where RK4 at every stage falls 32x; at dt = 0.01 s it is 1.4e-8."""
+    st = crossing_setup(vehicles=64, columns=8, spacing=2.0, column_spacing=2.0,
+                        plant_reach="truncated", controller="approximate")  # fmt: skip
+    plant = st.plant
+    assert plant_module.splits(plant) and not plant_module.splits(
+        crossing_setup(vehicles=4).plant  # all pairs: RK4 at every stage
+    )
+    rng = np.random.default_rng(0)
+    X = jnp.asarray(st.x0).at[:, 1].add(0.5 * rng.normal(size=(64, 2)))  # moving vehicles
+    U = jnp.zeros((64, 2))
+    nb = plant.coupling.neighbours(X[:, 0])
+
+    def run(h: float, split: bool, sub: int = 1) -> jax.Array:
+        step = jax.jit(lambda Y: plant_module.plant_step(plant, h / sub, split=split)(Y, U, nb))
+        Y = X
+        for _ in range(sub):
+            Y = step(Y)
+        return Y
+
+    err = {}
+    for h in (0.02, 0.01):
+        ref = run(h, False, 64)
+        err[h] = [float(jnp.abs(run(h, s) - ref).max()) for s in (True, False)]
+    assert 7.0 < err[0.02][0] / err[0.01][0] < 9.0  # measured 8.0
+    assert 25.0 < err[0.02][1] / err[0.01][1]  # measured 31
+    assert 5e-9 < err[0.01][0] < 5e-8
+
+
+def test_truncated_plant_quick(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Neighbour lists change nothing when the reach covers the formation (with RK4 at every
+    stage, as all pairs integrate; the lists' default step, the coupling at two stages of four,
+    moves e_pos per vehicle by 1.5e-5 of itself); a short reach drops only the far field, which
+    is smaller than the near field it keeps."""
     base = {"vehicles": 64, "columns": 8, "spacing": 2.0, "column_spacing": 2.0,
             "controller": "approximate", "duration": 1.0}  # fmt: skip
     full = simulate(Scenario(**base, plant_reach="all"))
-    wide = simulate(Scenario(**base, plant_reach=(40.0, 40.0)))
+    wide_split = simulate(Scenario(**base, plant_reach=(40.0, 40.0)))
+    np.testing.assert_allclose(wide_split.e_pos_per_vehicle, full.e_pos_per_vehicle, rtol=5e-5)
+    with monkeypatch.context() as m:
+        m.setattr(plant_module, "splits", lambda plant: False)
+        wide = simulate(Scenario(**base, plant_reach=(40.0, 40.0)))
     assert wide.result.neighbours["plant"]["builds"] >= 1
     np.testing.assert_allclose(wide.e_pos_per_vehicle, full.e_pos_per_vehicle, rtol=1e-9)
     sc = Scenario(**base, plant_reach=(2.75, 4.75))

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from .._types import Array, JointInput, JointState
 from ..model import _sums
+from ..model._flatmap import coupling_delta
 from ..model._network import Network
 from ..neighbours._cells import Neighbours
 from ._remainder import RemainderPlant
@@ -47,23 +48,67 @@ def rk4_stages(
     return X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4), ok
 
 
+def rk4_split(
+    own: Field,
+    coupling: Callable[[JointState], Array],
+    X: JointState,
+    U: JointInput,
+    dt: float,
+    probe: Field | None = None,
+) -> Any:
+    """RK4 of Ẋ = own(X, U) + coupling(X) with the coupling evaluated at two of the four
+    stages: at the step's start and at its first midpoint, reused at the second midpoint and
+    extrapolated linearly to the end. Its weights then sum to dt·coupling(y2), the explicit
+    midpoint rule: second order in the coupling, while the subsystems' own field keeps RK4's
+    fourth. With ``probe``: ``(X, ok)`` as :func:`rk4_stages`."""
+    d1 = coupling(X)
+    k1 = own(X, U) + d1
+    y2 = X + 0.5 * dt * k1
+    d2 = coupling(y2)
+    k2 = own(y2, U) + d2
+    y3 = X + 0.5 * dt * k2
+    k3 = own(y3, U) + d2
+    y4 = X + dt * k3
+    k4 = own(y4, U) + (2.0 * d2 - d1)
+    Xn = X + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if probe is None:
+        return Xn
+    return Xn, probe(y2, U) & probe(y3, U) & probe(y4, U)
+
+
 PlantStep = Callable[..., JointState]
 
 
+def splits(plant: Network) -> bool:
+    """Whether :func:`plant_step` evaluates the plant's coupling at two RK4 stages of four
+    (:func:`rk4_split`): where it is summed on neighbour lists, the swarm-scale plant, whose
+    coupling is most of a step's cost (at 10⁵ vehicles 66 % of the loop, four evaluations of
+    15 ms). All pairs (the paper's plant, N ≤ 256 by default) keep RK4 at every stage."""
+    cpl = plant.coupling
+    return cpl is not None and cpl.neighbours is not None
+
+
 def plant_step(
-    plant: Network, dt: float, probe: Field | None = None, *, blocked: bool = True
+    plant: Network,
+    dt: float,
+    probe: Field | None = None,
+    *,
+    blocked: bool = True,
+    split: bool | None = None,
 ) -> PlantStep:
     """The plant's step, shared by :func:`simulate` and the runtime's world:
     ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
 
     ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
-    searches its own list at every stage). ``alive`` (N,) bool: the others are removed (their
-    coupling vanishes and their state is frozen), as when a vehicle dies in flight.
+    searches its own list at every evaluation). ``alive`` (N,) bool: the others are removed
+    (their coupling vanishes and their state is frozen), as when a vehicle dies in flight.
     With ``probe(Y, U) -> (N,) bool``: ``(X, ok)``, the probe and-ed over the step's
     intermediate points (:func:`rk4_stages`).
     A :class:`RemainderPlant` adds its remainder, held over the step or at every stage; a given
     ``held`` (N, r, m) is added in its place (a remainder held over several steps).
     ``blocked``: sum a list's rows block by block (cache-sized; one device), else in one pass.
+    ``split``: the coupling at two stages of four (:func:`rk4_split`); None: :func:`splits`.
+    Both drivers leave it None, so that ``fly`` and ``simulate`` integrate one plant.
     """
     integrate: Callable[..., Any] = rk4_step if probe is None else partial(rk4_stages, probe=probe)
     _, _, field_p = plant.maps()
@@ -71,11 +116,20 @@ def plant_step(
     fbar = jax.vmap(plant.subsystem.vector_field, in_axes=(0, 0, None if P is None else 0))
     rem = plant.remainder if isinstance(plant, RemainderPlant) else None
     hold = isinstance(plant, RemainderPlant) and plant.hold
+    two = splits(plant) if split is None else bool(split) and cpl is not None
 
     def plus(v: Array, Y: Array, held: Array | None, alive: Array | None) -> Array:
         if rem is None:  # nothing added: a plain plant's arithmetic stays bit for bit
             return v
         return v + (held if held is not None else rem(Y, P, alive))
+
+    def coupling(Y: Array, nb: Neighbours | None, alive: Array | None) -> Array:
+        assert cpl is not None
+        if nb is None or alive is not None:
+            return coupling_delta(cpl, Y, P, alive, nb)
+        # Not under jet: the coupling may be summed block by block (cache-sized).
+        delta = _sums.blocked_delta if blocked else _sums.neighbour_sum
+        return delta(cpl, Y, nb, P)
 
     def step(
         X: JointState,
@@ -86,6 +140,16 @@ def plant_step(
     ) -> Any:
         if held is None and rem is not None and hold:
             held = rem(X, P, alive)
+        if two:
+
+            def own(Y: Array, W: Array) -> Array:
+                return plus(fbar(Y, W, P), Y, held, alive)
+
+            if alive is not None:
+                assert probe is None
+                Xn = rk4_split(own, lambda Y: coupling(Y, nb, alive), X, U, dt)
+                return jnp.where(alive[:, None, None], Xn, X)
+            return rk4_split(own, lambda Y: coupling(Y, nb, None), X, U, dt, probe)
         if alive is not None:
             assert probe is None
             Xn = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
@@ -94,9 +158,7 @@ def plant_step(
         def field(Y: Array, W: Array) -> Array:
             if nb is None or cpl is None:
                 return plus(field_p(Y, W, P, None, nb), Y, held, None)
-            # Not under jet: the coupling may be summed block by block (cache-sized).
-            delta = _sums.blocked_delta if blocked else _sums.neighbour_sum
-            return plus(fbar(Y, W, P) + delta(cpl, Y, nb, P), Y, held, None)
+            return plus(fbar(Y, W, P) + coupling(Y, nb, None), Y, held, None)
 
         return integrate(field, X, U, dt)
 
