@@ -68,7 +68,9 @@ def simulate(
         controller: any :class:`~flatswarm.control.AbstractController`.
         x0: initial state (N, r, m).
         reference: ``reference(t) -> (Z_ref (N, r, m), V_ref (N, m))``, pure jax.
-        t1: duration [s]; dt: RK4 step and control period [s] (dt must divide t1).
+        t1: duration [s]; dt: RK4 step and control period [s] (dt must divide t1). A plant
+            summed on neighbour lists evaluates its coupling at two RK4 stages of four
+            (``_plant.rk4_split``: second order in the coupling, at half its cost).
         record: what to keep: a :class:`Record` (default ``Record()``: series when small), True
             (every series, whatever its size) or False (no states or comm series);
             ``Record(series=False)`` keeps the reductions only.
