@@ -1,6 +1,7 @@
 """The downwash plant's far field (systems/_farfield.py): near lists plus a particle mesh equal
 the all-pairs sum; the closed loop under it equals the all-pairs plant's; its options and the
-``plant_reach`` words are checked; "truncated" is today's plant bit for bit."""
+``plant_reach`` words are checked; "truncated" is the earlier plant bit for bit with RK4 at every
+stage."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The plant's step: RK4 with the input held, on the plant's own coupling (all pairs, a
-neighbour list, or summed block by block), and its per-step checks. Shared by :func:`simulate`
+neighbour list, or summed block by block; a list-summed coupling at two stages of four,
+:func:`rk4_split`), and its per-step checks. Shared by :func:`simulate`
 and the runtime's world, so that both integrate the same plant."""
 
 from __future__ import annotations
@@ -97,7 +98,8 @@ def plant_step(
     split: bool | None = None,
 ) -> PlantStep:
     """The plant's step, shared by :func:`simulate` and the runtime's world:
-    ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4).
+    ``step(X, U, nb=None, alive=None) -> X`` after one period dt under U held (RK4;
+    see ``split``).
 
     ``nb``: the plant's neighbour list for this step (else the coupling sums over all pairs, or
     searches its own list at every evaluation). ``alive`` (N,) bool: the others are removed
@@ -107,7 +109,8 @@ def plant_step(
     A :class:`RemainderPlant` adds its remainder, held over the step or at every stage; a given
     ``held`` (N, r, m) is added in its place (a remainder held over several steps).
     ``blocked``: sum a list's rows block by block (cache-sized; one device), else in one pass.
-    ``split``: the coupling at two stages of four (:func:`rk4_split`); None: :func:`splits`.
+    ``split``: the coupling at two stages of four (:func:`rk4_split`); None: :func:`splits`. A
+    remainder not held (``hold`` false) is still evaluated at all four stages.
     Both drivers leave it None, so that ``fly`` and ``simulate`` integrate one plant.
     """
     integrate: Callable[..., Any] = rk4_step if probe is None else partial(rk4_stages, probe=probe)

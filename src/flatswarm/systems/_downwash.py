@@ -150,7 +150,7 @@ def taper_step(z: Array) -> Array:
     """1 for z ≤ 0, 0 for z ≥ 1, and C⁴ in between: 1 − (126z⁵ − 420z⁶ + 540z⁷ − 315z⁸ + 70z⁹).
 
     Four continuous derivatives are what the flat maps of r = 4 and RK4 need; a polynomial costs
-    a tenth of a C∞ step built from exponentials, on every pair at every RK4 stage.
+    a tenth of a C∞ step built from exponentials, on every pair at each coupling evaluation.
     """
     u = jnp.where(z <= 0, 0.0, jnp.where(z >= 1, 1.0, z))
     p = u**5 * (126.0 + u * (-420.0 + u * (540.0 + u * (-315.0 + u * 70.0))))
