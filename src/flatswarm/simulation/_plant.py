@@ -143,27 +143,24 @@ def plant_step(
     ) -> Any:
         if held is None and rem is not None and hold:
             held = rem(X, P, alive)
-        if two:
-
-            def own(Y: Array, W: Array) -> Array:
-                return plus(fbar(Y, W, P), Y, held, alive)
-
-            if alive is not None:
-                assert probe is None
-                Xn = rk4_split(own, lambda Y: coupling(Y, nb, alive), X, U, dt)
-                return jnp.where(alive[:, None, None], Xn, X)
-            return rk4_split(own, lambda Y: coupling(Y, nb, None), X, U, dt, probe)
         if alive is not None:
             assert probe is None
-            Xn = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
-            return jnp.where(alive[:, None, None], Xn, X)
 
         def field(Y: Array, W: Array) -> Array:
             if nb is None or cpl is None:
                 return plus(field_p(Y, W, P, None, nb), Y, held, None)
             return plus(fbar(Y, W, P) + coupling(Y, nb, None), Y, held, None)
 
-        return integrate(field, X, U, dt)
+        def own(Y: Array, W: Array) -> Array:
+            return plus(fbar(Y, W, P), Y, held, alive)
+
+        if two:
+            out = rk4_split(own, lambda Y: coupling(Y, nb, alive), X, U, dt, probe)
+        elif alive is not None:
+            out = rk4_step(lambda Y, W: plus(field_p(Y, W, P, alive, nb), Y, held, alive), X, U, dt)
+        else:
+            out = integrate(field, X, U, dt)
+        return out if alive is None else jnp.where(alive[:, None, None], out, X)
 
     return step
 
