@@ -9,7 +9,9 @@ Measures, on the scale runs' formation (C = ceil(√N) columns, 2 m apart both w
   force relative to hover thrust at the initial state, and exact e_pos with the far and the
   truncated plant;
 - the wall time of 500 approximate steps with the far field at N = 10^4 (``--big 100000`` for
-  10^5), all-in in a fresh ``flatswarm simulate`` process.
+  10^5), all-in in a fresh ``flatswarm simulate`` process;
+- with ``--sampled N C`` (repeatable), the force error at N vehicles in C columns at the default
+  options (the cell widened to fit ``max_cells``), on 1500 sampled receivers.
 
 Writes ``benchmarks/results/farfield.json``. Run:
 ``.venv/bin/python benchmarks/bench_farfield.py [--quick] [--big N]`` (quick: N = 1024 force,
@@ -35,8 +37,9 @@ import numpy as np
 import flatswarm as fs
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
-from flatswarm.experiments._reach import DEFAULT_REACH
+from flatswarm.experiments._reach import DEFAULT_REACH, run_extent
 from flatswarm.systems import downwash_coupling, load_quadrotor_params
+from flatswarm.systems._downwash import force_formula
 from flatswarm.systems._farfield import FAR_TAPER, direct_force, far_field
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -78,6 +81,49 @@ def force_error(n: int, t: float) -> dict[str, float]:
         "max_force_N": big, "far_max_N": float(np.max(np.abs(far_f))),
         "mesh": list(ff.shape), "padded": list(ff.padded),
         "far_eval_median_s": float(np.median(times)), "direct_s": direct_s,
+    }  # fmt: skip
+
+
+def sampled_error(n: int, columns: int, receivers: int = 1500) -> dict[str, Any]:
+    """Near + far at the default options (the cell fitted to ``max_cells``) against the direct
+    all-pairs force on sampled receivers: a direct sum over all N for each, O(N) a receiver,
+    where the whole direct sum would be O(N²). The receivers are random, plus the top and
+    bottom layers' first columns and a run in the middle (stagger 0.0015 m, hover ±10 %)."""
+    sc = Scenario(vehicles=n, columns=columns, spacing=2.0, column_spacing=2.0, stagger=0.0015)
+    Z, _ = sim.reference(sc)(jnp.asarray(0.0))
+    X = np.zeros((n, 4, 2))
+    X[:, 0] = np.asarray(Z[:, 0])
+    X[:, 2, 0] = HOVER * (1.0 + 0.1 * np.sin(np.arange(n)))
+    P = fs.systems.vehicle_params(PARAMS, n)
+    pos, T = jnp.asarray(X[:, 0]), jnp.asarray(X[:, 2, 0])
+    rng = np.random.default_rng(0)
+    edge = min(50, columns)
+    picked = [rng.choice(n, min(n, receivers - 3 * edge), replace=False), np.arange(edge),
+              np.arange(n - edge, n), np.arange(n // 2, n // 2 + edge)]  # fmt: skip
+    recv = np.unique(np.concatenate(picked))
+    p = PARAMS
+
+    def kern(d: Any) -> Any:
+        on = d[..., 1] > 0
+        dy = jnp.where(on, d[..., 1], 1.0)
+        return jnp.where(on, force_formula(d[..., 0], dy, 1.0, p.L, p.L, p.C2, p.C3), 0.0)
+
+    t0 = time.perf_counter()
+    direct = jax.jit(lambda r: jax.lax.map(lambda q: jnp.sum(kern(pos - q[None]) * T), r))
+    full = np.asarray(direct(pos[recv]))
+    direct_s = time.perf_counter() - t0
+    near = downwash_coupling(PARAMS, reach=DEFAULT_REACH, taper=FAR_TAPER, capacity=64)
+    near_f = np.asarray(jax.jit(near.eval)(jnp.asarray(X), P))[recv, 1, 1] * PARAMS.mass
+    ff = far_field(PARAMS, DEFAULT_REACH, run_extent(sc))
+    far_f = np.asarray(jax.jit(ff.force)(pos, T))[recv]
+    big = float(np.max(np.abs(full)))
+    err = np.abs(near_f + far_f - full) / big
+    return {
+        "n": n, "columns": columns, "receivers": int(recv.size), "cell_m": list(ff.options.cell),
+        "mesh": list(ff.shape), "max_force_N": big, "error_rel_max_force": float(err.max()),
+        "error_rms_rel_max_force": float(np.sqrt(np.mean(err**2))),
+        "near_alone_error_rel_max_force": float(np.max(np.abs(near_f - full)) / big),
+        "direct_s": direct_s,
     }  # fmt: skip
 
 
@@ -134,6 +180,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, no big run")
     ap.add_argument("--big", type=int, default=10_000, help="N of the timed far-field run")
+    ap.add_argument("--sampled", type=int, nargs=2, action="append", metavar=("N", "C"),
+                    help="also the force error at N vehicles in C columns on sampled receivers "
+                         "(repeatable; e.g. 1000000 1000)")  # fmt: skip
     args = ap.parse_args()
     q = args.quick
     out: dict[str, Any] = {"uptime_start": os.getloadavg()}
@@ -145,6 +194,9 @@ def main() -> None:
                         for r in ("all", "far", "truncated")}  # fmt: skip
     out["e_pos_256"]["n"] = n_loop
     print(json.dumps(out["e_pos_256"]), flush=True)
+    for n, c in args.sampled or []:
+        out.setdefault("sampled", []).append(sampled_error(n, c))
+        print(json.dumps(out["sampled"][-1]), flush=True)
     out["exact_1024"] = disturbance(64, 8) if q else disturbance(1024, 32)
     print(json.dumps(out["exact_1024"]), flush=True)
     if not q:

@@ -2,7 +2,8 @@
 
 Scenario: approximate control, the swarm-scale formation (``--columns C --spacing 2
 --column-spacing 2 --stagger 0.0015``), a short run (default 60 steps), the plant's reach
-"auto", no series kept (the reductions only). Each configuration runs in fresh processes of
+"truncated" (the numbers quoted were measured on it before "auto" became the far field), no
+series kept (the reductions only). Each configuration runs in fresh processes of
 this script: P = 1 alone, P = 2 as two members of a localhost cluster (``simulate`` then splits
 the vehicles in two slabs, and XLA's collectives carry the gathers between them).
 
@@ -59,6 +60,7 @@ def member(args: argparse.Namespace) -> None:
     setup = crossing_setup(
         vehicles=args.vehicles, columns=args.columns, spacing=2.0, column_spacing=2.0,
         stagger=0.0015, controller="approximate", duration=args.steps * 0.01,
+        plant_reach="truncated",
     )  # fmt: skip
     build_s = time.perf_counter() - t0
     print(f"{build_s:.1f} s: built", file=sys.stderr)

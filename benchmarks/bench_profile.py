@@ -84,10 +84,10 @@ def scopes(hlo: str) -> dict[str, str]:
     return out
 
 
-def compose(n: int, steps: int) -> tuple[Any, Any, Any]:
+def compose(n: int, steps: int, plant_reach: str = "truncated") -> tuple[Any, Any, Any]:
     st = crossing_setup(
         vehicles=n, columns=min(100, math.ceil(math.sqrt(n))), spacing=2.0, column_spacing=2.0,
-        controller="approximate", duration=steps * 0.01,
+        controller="approximate", duration=steps * 0.01, plant_reach=plant_reach,
     )  # fmt: skip
     N, r, m = st.plant.state_shape
     rec = Record(series=False).resolve(steps, N, r, m, 0)

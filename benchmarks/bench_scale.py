@@ -2,7 +2,9 @@
 in a fresh process (compile and peak RSS included), for nominal, approximate and exact.
 
 Scenario: 500 steps (T = 5 s, τ = 0.01 s), ``--spacing 2 --column-spacing 2``, columns
-C = min(100, ceil(√N)) (and C = 32 for the exact N = 1024 target), plant reach "auto".
+C = min(100, ceil(√N)) (and C = 32 for the exact N = 1024 target), plant reach "truncated"
+(``--plant-reach``: the default "auto" adds the far field above 256 vehicles, against which
+the exact model, which knows the near field only, is no longer exact; docs/swarm_scale.md).
 
 Prints, per controller and N: compile time, the compiled loop's run time, wall time of the whole
 command, µs per vehicle-step (loop alone, and all-in), the log-log slope of the all-in time
@@ -59,17 +61,18 @@ def launch(cmd: list[str]) -> tuple[dict[str, Any], float, float]:
     return json.loads(out.strip().splitlines()[-1]), wall, usage.ru_maxrss / 2**20
 
 
-def run(controller: str, n: int, duration: float) -> dict[str, float]:
+def run(controller: str, n: int, duration: float, reach: str = "truncated") -> dict[str, Any]:
     """One planar point: its summary, wall time and peak RSS."""
     cmd = [
         sys.executable, "-m", "flatswarm", "simulate", "--vehicles", str(n),
         "--columns", str(columns(controller, n)), "--spacing", "2", "--column-spacing", "2",
-        "--controller", controller, "--duration", str(duration), "--json",
+        "--controller", controller, "--duration", str(duration), "--plant-reach", reach, "--json",
     ]  # fmt: skip
     res, wall, rss = launch(cmd)
     steps = res["steps"]
     return {
         "controller": controller, "n": n, "columns": columns(controller, n), "steps": steps,
+        "plant_reach": reach,
         "e_pos": res["e_pos"], "compile_s": res["wall_s"]["compile"], "run_s": res["wall_s"]["run"],
         "wall_s": wall, "us_run": res["us_per_vehicle_step"],
         "us_all_in": 1e6 * wall / (n * steps), "peak_rss_gib": rss,
@@ -110,6 +113,8 @@ def main() -> None:
     ap.add_argument(
         "--figure-only", action="store_true", help="redraw the figure from results/scale.json"
     )
+    ap.add_argument("--plant-reach", default="truncated", choices=("truncated", "auto", "far"),
+                    help="the plant of every point (default: truncated)")  # fmt: skip
     args = ap.parse_args()
     if args.figure_only:
         rows = json.loads((ROOT / "benchmarks" / "results" / "scale.json").read_text())
@@ -117,7 +122,8 @@ def main() -> None:
         return
     sizes, duration = (QUICK, 1.0) if args.quick else (FULL, 5.0)
     rows = []
-    print(f"== swarm scale: {duration:g} s at τ = 0.01 s, spacing 2 x 2 m, one run per point ==")
+    print(f"== swarm scale: {duration:g} s at τ = 0.01 s, spacing 2 x 2 m, plant "
+          f"{args.plant_reach}, one run per point ==")  # fmt: skip
     head = ("controller", "N", "C", "compile", "run", "wall", "us/v-step", "all-in", "slope",
             "RSS GiB", "e_pos")  # fmt: skip
     widths = (12, 7, 4, 8, 8, 8, 9, 8, 6, 8, 9)
@@ -126,7 +132,7 @@ def main() -> None:
     for ctrl, ns in sizes.items():
         prev = None
         for n in ns:
-            r = run(ctrl, n, duration)
+            r = run(ctrl, n, duration, args.plant_reach)
             slope = (
                 math.log(r["wall_s"] / prev["wall_s"]) / math.log(n / prev["n"]) if prev else None
             )
@@ -145,11 +151,15 @@ def main() -> None:
         s = math.log(approx[100_000]["wall_s"] / approx[1000]["wall_s"]) / math.log(100)
         print(f"approximate slope 10^3 -> 10^5 (all-in): {s:.3f} (target <= 1.1)")
     if not args.quick:
-        out = ROOT / "benchmarks" / "results" / "scale.json"
+        # another plant gets its own file, and leaves the documented figure alone
+        tag = "" if args.plant_reach == "truncated" else f"_{args.plant_reach}"
+        out = ROOT / "benchmarks" / "results" / f"scale{tag}.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(rows, indent=1))
-        figure(rows, ROOT / "docs" / "figures" / "scale.png")
-        print(f"wrote {out.relative_to(ROOT)} and docs/figures/scale.png")
+        print(f"wrote {out.relative_to(ROOT)}")
+        if not tag:
+            figure(rows, ROOT / "docs" / "figures" / "scale.png")
+            print("wrote docs/figures/scale.png")
 
 
 if __name__ == "__main__":

@@ -6,8 +6,9 @@
 # Installs flatswarm with JAX's CUDA 12 wheels into .venv-gpu, then times the approximate
 # controller (500 steps, spacing 2 x 2 m, stagger 0.0015 m) on the truncated plant at N = 10^4,
 # 10^5, 10^6 (1000 columns) and 10^7 (2500 columns), on the far-field plant (near lists plus the
-# particle mesh, --plant-reach far) at N = 10^4 and 10^5, and exact at N = 1024, each in a fresh
-# process (compile included). RUNS=quick keeps 10^5 truncated, 10^5 far and 10^6 only. Prints
+# particle mesh, the default "auto" above 256 vehicles) at N = 10^4, 10^5 and 10^6, and exact
+# (truncated) at N = 1024, each in a fresh process (compile included). RUNS=quick keeps 10^5
+# truncated, 10^5 far and 10^6 truncated only. Prints
 # one JSON line per run and a summary table; writes benchmarks/results/gpu_scale.json. Needs no
 # network beyond pip.
 set -euo pipefail
@@ -24,12 +25,12 @@ from pathlib import Path
 import jax
 print("devices:", jax.devices(), flush=True)
 import os
-runs = [("approximate", n, c, "auto") for n, c in
-        ((10_000, 100), (100_000, 100), (1_000_000, 1000), (10_000_000, 2500))]
-runs += [("approximate", n, 100, "far") for n in (10_000, 100_000)] + [("exact", 1024, 32, "auto")]
+big = ((10_000, 100), (100_000, 100), (1_000_000, 1000), (10_000_000, 2500))
+runs = [("approximate", n, c, "truncated") for n, c in big]
+runs += [("approximate", n, c, "far") for n, c in big[:3]] + [("exact", 1024, 32, "truncated")]
 if os.environ.get("RUNS") == "quick":
-    runs = [r for r in runs if (r[1], r[3]) in ((100_000, "auto"), (100_000, "far"),
-                                                (1_000_000, "auto"))]
+    runs = [r for r in runs if (r[1], r[3]) in ((100_000, "truncated"), (100_000, "far"),
+                                                (1_000_000, "truncated"))]
 rows = []
 for ctrl, n, c, reach in runs:
     cmd = [sys.executable, "-m", "flatswarm", "simulate", "--vehicles", str(n), "--columns",
@@ -51,6 +52,6 @@ Path("benchmarks/results").mkdir(parents=True, exist_ok=True)
 Path("benchmarks/results/gpu_scale.json").write_text(json.dumps(rows, indent=1))
 print("== gpu scale ==")
 for r in rows:
-    print(f"{r['controller']:12s} {r['plant_reach']:5s} N={r['n']:9d} wall {r['wall_s']:7.1f} s  run {r['run_s']:7.1f} s"
+    print(f"{r['controller']:12s} {r['plant_reach']:9s} N={r['n']:9d} wall {r['wall_s']:7.1f} s  run {r['run_s']:7.1f} s"
           f"  {r['us_per_vehicle_step']:.4f} us/vehicle-step  e_pos {r['e_pos']:.3g}")
 PY

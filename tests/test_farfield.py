@@ -13,7 +13,8 @@ import flatswarm as fs
 from flatswarm.cli._common import _reach
 from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
-from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach
+from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach, run_extent
+from flatswarm.neighbours._allocate import sample_outputs
 from flatswarm.simulation import _plant as plant_module
 from flatswarm.simulation._plant import held_remainder
 from flatswarm.simulation._remainder import RemainderPlant
@@ -24,6 +25,7 @@ from flatswarm.systems._farfield import (
     direct_force,
     far_field,
     far_kernel,
+    fit_cell,
     grid_shape,
 )
 
@@ -126,8 +128,8 @@ def test_far_plant_trims_for_the_far_field() -> None:
 
 
 def test_truncated_is_todays_plant_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
-    """``plant_reach="truncated"`` is the plant "auto" gives above 256 vehicles: with RK4 at
-    every stage these are that plant's numbers, computed before the far field existed; the
+    """``plant_reach="truncated"`` is the plant "auto" gave above 256 vehicles before the far
+    field became its default: with RK4 at every stage these are that plant's numbers; the
     default step (its coupling at two stages of four) moves them by 1e-4 of e_pos."""
     sc = Scenario(vehicles=300, columns=10, spacing=2.0, column_spacing=2.0, duration=0.2,
                   controller="approximate", plant_reach="truncated")  # fmt: skip
@@ -149,9 +151,10 @@ def test_plant_reach_words() -> None:
     assert resolve_reach("auto", 256, DEFAULT_REACH) is None
     assert resolve_reach("auto", 257, DEFAULT_REACH) == DEFAULT_REACH
     planar = Scenario().vehicle
-    # "auto" never adds the mesh (it is asked for by name: its cost, docs/swarm_scale.md)
-    assert not far_field_on("auto", 257, planar) and not far_field_on("auto", 256, planar)
+    # "auto" is all pairs to 256 vehicles and near lists + mesh above
+    assert far_field_on("auto", 257, planar) and not far_field_on("auto", 256, planar)
     assert far_field_on("far", 4, planar) and not far_field_on("truncated", 300, planar)
+    assert not far_field_on((3.0, 5.0), 300, planar)
     d3 = Scenario(system="quadrotor3d").vehicle
     assert not far_field_on("auto", 300, d3)  # the 3D plant stays truncated
     with pytest.raises(fs.FlatswarmError, match="'plant_reach' = \"far\": the far field is the "
@@ -179,6 +182,7 @@ def test_plant_reach_words() -> None:
         ({"every": 10, "hold": False}, "'every' = 10 holds the field over steps, but 'hold' ="),
         ({"margin": -1.0}, r"'margin' must be in \[0, 1e4\] m"),
         ({"max_cells": 4}, "'max_cells' must be an integer >= 16"),
+        ({"coarsen": "yes"}, "'coarsen' must be true or false"),
     ],
 )
 def test_options_are_checked(kw: dict[str, object], match: str) -> None:
@@ -245,5 +249,52 @@ def test_far_field_every_ten_steps_tracks_every_step() -> None:
 def test_mesh_too_large_is_refused() -> None:
     with pytest.raises(fs.FlatswarmError, match=r"far field mesh of \d+ x \d+ cells .* exceeds "
                        "max_cells = 1000: give a coarser 'cell'"):  # fmt: skip
-        grid_shape((100.0, 100.0), FarFieldOptions(max_cells=1000))
+        grid_shape((100.0, 100.0), FarFieldOptions(max_cells=1000, coarsen=False))
     assert grid_shape((10.0, 20.0), FarFieldOptions()) == (77, 117)
+    p = load_quadrotor_params()
+    with pytest.raises(fs.FlatswarmError, match="exceeds max_cells = 1000"):
+        far_field(p, DEFAULT_REACH, (100.0, 100.0), FarFieldOptions(max_cells=1000, coarsen=False))
+
+
+def test_a_wide_formation_widens_the_cell_to_fit() -> None:
+    """Past ``max_cells`` the cell widens, both spacings by one factor, to the least that fits
+    (to 1 %); a mesh that fits keeps its cell, and one that does not fit at 1 m is refused."""
+    opt = FarFieldOptions(max_cells=20_000)
+    assert fit_cell((10.0, 20.0), opt) is opt  # 77 x 117 fits
+    got = fit_cell((100.0, 100.0), opt)
+    (hx, hy), (mx, my) = got.cell, grid_shape((100.0, 100.0), got)
+    assert hx == hy and 0.25 < hx <= 1.0 and mx * my <= 20_000
+    assert got.max_cells == 20_000 and got.order == opt.order and got.every == opt.every
+    finer = FarFieldOptions(cell=(hx / 1.02, hy / 1.02), max_cells=20_000)
+    with pytest.raises(fs.FlatswarmError, match="exceeds max_cells"):
+        grid_shape((100.0, 100.0), finer)  # 2 % finer no longer fits: the least factor
+    # the 10^6 lattice (2000 m square) at the default max_cells: 0.70 m, 2870 x 2873
+    big = fit_cell((1998.0, 2000.0), FarFieldOptions())
+    assert big.cell == (0.700317, 0.700317)
+    assert grid_shape((1998.0, 2000.0), big) == (2870, 2873)
+    ff = far_field(load_quadrotor_params(), DEFAULT_REACH, (100.0, 100.0), opt)
+    assert ff.options.cell == got.cell and ff.shape == (mx, my)
+    # no cell up to COARSEST (1 m) fits: refused, naming the way out
+    with pytest.raises(
+        fs.FlatswarmError,
+        match=r"exceeds max_cells = 10000 even widened to 1 m "
+        r"\(coarsen\): give a larger 'max_cells', or plant_reach \"truncated\"",
+    ):
+        far_field(load_quadrotor_params(), DEFAULT_REACH, (100.0, 100.0),
+                  FarFieldOptions(max_cells=10_000))  # fmt: skip
+
+
+def test_run_extent_is_the_largest_sampled_width_and_height() -> None:
+    """Reduced sample by sample, the extent equals that of all the samples held at once."""
+    sc = Scenario(vehicles=300, columns=10, spacing=2.0, column_spacing=2.0)
+    Ys = np.asarray(sample_outputs(sc.vehicle.reference(sc), sc.duration, 65))[..., :2]
+    held = (Ys.max(axis=1) - Ys.min(axis=1)).max(axis=0)
+    assert run_extent(sc) == (float(held[0]), float(held[1])) == (23.0, 58.09)
+
+
+def test_cli_outcome_names_the_far_mesh() -> None:
+    from flatswarm.cli._simulate import _far_text
+
+    assert _far_text(None) == ""
+    text = _far_text({"cell_m": [0.700317, 0.700317], "mesh": [2870, 2873]})
+    assert text == "; plant far field on a 2870 x 2873 mesh of 0.7 x 0.7 m cells"

@@ -424,3 +424,5 @@ def test_cli_json_reports_scale_fields(capsys: pytest.CaptureFixture[str]) -> No
     assert out["us_per_vehicle_step"] > 0 and out["wall_s"]["run"] > 0
     assert out["wall_s"]["compile"] > 0 and out["steps"] == 20
     assert out["neighbours"]["plant"]["builds"] >= 1 and out["bytes_per_vehicle_step"] >= 0
+    # above 256 planar vehicles "auto" adds the far field; the summary names its mesh
+    assert out["far_field"] == {"cell_m": [0.25, 0.25], "mesh": [110, 270]}

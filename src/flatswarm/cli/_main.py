@@ -60,8 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="altitude step between columns [m] (default 0.01)")  # fmt: skip
     sim.add_argument("--plant-reach", nargs="+", metavar="RX_RY",
                      help="plant downwash range: all, auto (default: all up to 256 vehicles, "
-                          "else truncated), far (near lists + particle-mesh far field), truncated, "
-                          "or RX RY [m]")  # fmt: skip
+                          "else far; 3D: truncated), far (near lists + particle-mesh far field), "
+                          "truncated (near lists only), or RX RY [m]")  # fmt: skip
     sim.add_argument(
         "--capacity",
         type=int,

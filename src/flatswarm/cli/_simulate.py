@@ -81,8 +81,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"measurement={sc.measurement}: "
             f"e_pos = {res.e_pos:.6f} m, e_max = {res.e_max:.6f} m, "
             f"mean communication set = {_comm_text(res.mean_comm_set)}"
+            + _far_text(summary.get("far_field"))
         )
     return 0
+
+
+def _far_text(far: dict[str, Any] | None) -> str:
+    """The far field's mesh, where the plant had one (its cell may have been widened)."""
+    if far is None:
+        return ""
+    (hx, hy), (mx, my) = far["cell_m"], far["mesh"]
+    return f"; plant far field on a {mx} x {my} mesh of {hx:.3g} x {hy:.3g} m cells"
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

@@ -5,13 +5,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FlatswarmError
+from .._types import Array
 from ..model._coupling import Coupling
-from ..neighbours._allocate import sample_outputs
 from ..simulation._remainder import RemainderPlant
-from ..systems._farfield import FAR_TAPER, FarFieldOptions, far_field
+from ..systems._farfield import FAR_TAPER, FarField, FarFieldOptions, far_field, trim
 from ._fields import _number, quote
 from ._vehicles import PLANAR
 
@@ -21,7 +23,7 @@ if TYPE_CHECKING:
 #: Largest N whose plant sums downwash over all pairs by default (``plant_reach = "auto"``).
 ALL_PAIRS_MAX = 256
 #: Reach (R_x, R_y) [m] of the plant's neighbour lists when ``plant_reach`` is "far",
-#: "truncated", or "auto" (truncated) above ``ALL_PAIRS_MAX`` vehicles: the truncated plant has
+#: "truncated", or "auto" above ``ALL_PAIRS_MAX`` vehicles (planar: far): the truncated plant has
 #: full force within (2.25, 4.25) m, tapered to zero at the reach; at most 0.0093 N dropped per
 #: pair at hover (downwash_tail_bound). In the 2 m grid it keeps the next columns and two layers
 #: above: the near field, not the 1/δy² far field, which "far" adds on a mesh (README).
@@ -63,22 +65,33 @@ def resolve_reach(
 
 
 def far_field_on(plant_reach: str | tuple[float, float], n: int, vehicle: Any) -> bool:
-    """Whether the plant adds the particle-mesh far field: "far" only, for the planar quadrotor
-    (the 3D plant has none, and "far" is refused there). "auto" above ``ALL_PAIRS_MAX`` vehicles
-    stays truncated: the mesh costs about 20x the truncated plant per vehicle-step today (43 µs
-    at N = 10^4), and its cells grow with the formation's area, so it is asked for by name."""
+    """Whether the plant adds the particle-mesh far field: "far", and "auto" above
+    ``ALL_PAIRS_MAX`` vehicles, for the planar quadrotor. Its near lists alone (``"truncated"``)
+    drop the 1/δy² wake above the reach, whose sum over a tall formation grows like the log of
+    its height: at N = 256, approximate e_pos is half the all-pairs plant's. The 3D plant has
+    no far field: "auto" stays truncated there and "far" is refused."""
     if plant_reach == "far" and vehicle is not PLANAR:
         raise FlatswarmError(
             f"scenario field 'plant_reach' = \"far\": the far field is the planar plant's; "
             f'{vehicle.label} take "auto", "all", "truncated" or two numbers {vehicle.reach_names}'
         )
-    return vehicle is PLANAR and plant_reach == "far"
+    if vehicle is not PLANAR:
+        return False
+    return plant_reach == "far" or (plant_reach == "auto" and n > ALL_PAIRS_MAX)
 
 
 def run_extent(sc: Scenario, samples: int = 65) -> tuple[float, float]:
-    """The formation's largest width and height [m] along the reference over the run."""
-    Ys = np.asarray(sample_outputs(sc.vehicle.reference(sc), sc.duration, samples))[..., :2]
-    ext = (Ys.max(axis=1) - Ys.min(axis=1)).max(axis=0)
+    """The formation's largest width and height [m] along the reference over the run, at
+    ``samples`` instants evenly spaced over [0, duration]: each reduced as it is evaluated
+    (no (samples, N, m) array: 1 GB at 10^6)."""
+    ref = sc.vehicle.reference(sc)
+
+    def extent(t: Array) -> Array:
+        y = ref(t)[0][:, 0, :2]
+        return jnp.max(y, axis=0) - jnp.min(y, axis=0)
+
+    ts = jnp.linspace(0.0, sc.duration, samples)
+    ext = np.asarray(jax.jit(lambda ts: jax.lax.map(extent, ts))(ts)).max(axis=0)
     return float(ext[0]), float(ext[1])
 
 
@@ -96,3 +109,29 @@ def far_plant(sc: Scenario, near: Coupling, options: FarFieldOptions | None) -> 
         params=v.vehicle_params(params, sc.vehicles), validate=False, remainder=ff,
         hold=opt.hold, every=opt.every or 1,  # set by FarFieldOptions: never None
     )  # fmt: skip
+
+
+def far_trim(net: RemainderPlant, X0: Array, accel: Array) -> Array:
+    """X0 with thrust and attitude re-trimmed (``systems._farfield.trim``) so that the whole
+    plant, near part and remainder, gives the reference's acceleration ``accel`` (N, m)."""
+    zero = jnp.zeros((net.n, net.m))
+    vf, P, rem = net.maps()[2], net.params, net.remainder
+    assert rem is not None
+    cells = None if net.coupling is None else net.coupling.neighbours
+
+    @jax.jit
+    def trimmed(X0: Array, accel: Array) -> Array:
+        # The trim moves no vehicle: one neighbour list serves all its passes.
+        nb = None if cells is None else cells(X0[:, 0])
+        return trim(X0, accel, lambda X: vf(X, zero, P, None, nb) + rem(X, P), P["mass"])
+
+    return trimmed(X0, accel)
+
+
+def far_meta(plant: Any) -> dict[str, Any]:
+    """``{"far_field": {"cell_m", "mesh"}}``, the mesh a plant's far field used (``fit_cell``
+    may have widened its cell), or {} for a plant without one."""
+    ff = getattr(plant, "remainder", None)
+    if not isinstance(ff, FarField):
+        return {}
+    return {"far_field": {"cell_m": list(ff.options.cell), "mesh": list(ff.shape)}}

@@ -106,9 +106,9 @@ class Scenario:
             ``downwash_tail_bound`` neglected per pair), "truncated" (``DEFAULT_REACH``),
             "far" (planar: the near field on lists within ``DEFAULT_REACH`` plus the rest on a
             particle mesh, ``systems._farfield``), or "auto" (default): "all" for
-            N ≤ ``ALL_PAIRS_MAX``, else "truncated" (the far field is asked for by name). A
-            truncated plant, and the approximate model above ``ALL_PAIRS_MAX``, sum over
-            neighbour lists.
+            N ≤ ``ALL_PAIRS_MAX``, else "far" (3D: "truncated", which has no far field). A
+            truncated plant, the far field's near part, and the approximate model above
+            ``ALL_PAIRS_MAX`` sum over neighbour lists.
         capacity: neighbour-list capacity K; None (default) sizes it from the reference and
             reruns with a larger one on overflow; an integer fixes it (overflow is an error).
         observer_bandwidth: double pole of the jerk observer [rad/s] in (0, 1e6]; with the sensor

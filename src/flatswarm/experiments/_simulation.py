@@ -36,8 +36,8 @@ from ..simulation._remainder import RemainderPlant
 from ..simulation._result import SimulationResult
 from ..simulation._simulator import Record, finish, rollout
 from ..simulation._simulator import simulate as run_simulation
-from ..systems._farfield import FAR_TAPER, FarFieldOptions, trim
-from ._reach import far_field_on, far_plant
+from ..systems._farfield import FAR_TAPER, FarFieldOptions
+from ._reach import far_field_on, far_meta, far_plant, far_trim
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")
@@ -170,10 +170,9 @@ def plant_network(
     sc: Scenario, caps: Capacities | None = None, far: FarFieldOptions | None = None
 ) -> Network:
     """The true network: the scenario's vehicles under exact downwash (planar: drag torque if
-    ``torque``), summed over all pairs or, with a finite ``plant_reach``, over neighbour lists;
-    with a far field (``plant_reach`` "far"), a
-    :class:`RemainderPlant` that adds it on a mesh of options ``far`` (default
-    :class:`FarFieldOptions`) covering the formation's extent along the reference."""
+    ``torque``), over all pairs or neighbour lists (a finite ``plant_reach``); with a far field
+    ("far", or "auto" above ``ALL_PAIRS_MAX`` planar vehicles) a :class:`RemainderPlant` adding
+    it on a mesh of options ``far`` (default :class:`FarFieldOptions`) over the run's extent."""
     cpl = _plant_coupling(sc, caps or Capacities())
     if not far_field_on(sc.plant_reach, sc.vehicles, sc.vehicle):
         return _network(sc, cpl)
@@ -216,11 +215,10 @@ def initial_state(sc: Scenario, plant: Network | None = None) -> Array:
     net = plant if plant is not None else plant_network(sc)
     Z0, V0 = reference(sc)(jnp.asarray(0.0))
     X0 = net.pure_flat_to_state(Z0, V0)[0]
-    if not isinstance(net, RemainderPlant):
+    if not isinstance(net, RemainderPlant) or net.remainder is None:
         return X0
     # The flat map knows the near part only: trim the thrust for the far field too.
-    zero = jnp.zeros((net.n, net.m))
-    return trim(X0, Z0[:, 2], lambda X: net.pure_vector_field(X, zero), net.params["mass"])
+    return far_trim(net, X0, Z0[:, 2])
 
 
 def channels(sc: Scenario, plant: Network) -> dict[str, Callable[[Array, Array], Array]]:
@@ -388,9 +386,10 @@ def simulate(
         far: the far field's mesh options, where the plant has one (:func:`plant_network`).
     """
     with_channels = sc.vehicles <= ALL_PAIRS_MAX if channels_on is None else channels_on
+    built: dict[str, Any] = {}  # the last run's plant, for its far field's mesh
 
     def run(caps: Capacities) -> SimulationResult:
-        plant = plant_network(sc, caps, far)
+        plant = built["plant"] = plant_network(sc, caps, far)
         return run_simulation(
             plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
             t1=sc.steps * sc.dt, dt=sc.dt,
@@ -399,7 +398,7 @@ def simulate(
         )  # fmt: skip
 
     res, reruns = size_capacities(sc).run_growing(run, fixed=sc.capacity is not None)
-    meta = {**res.meta, "controller": sc.controller, "reruns": reruns}
+    meta = {**res.meta, "controller": sc.controller, "reruns": reruns, **far_meta(built["plant"])}
     return CrossingResult(sc, replace(res, meta=meta))
 
 

@@ -21,7 +21,7 @@ torque (``torque=True``) decays faster and stays on the lists.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import jax
@@ -35,6 +35,9 @@ from ._quadrotor import QuadrotorParams
 
 #: Taper widths (W_x, W_y) [m] of the near part under a far field (see module).
 FAR_TAPER = (1.5, 2.0)
+#: Widest spacing [m] that ``coarsen`` widens a cell to: 1.3e-2 of the largest force at N = 4096
+#: at 1 m, and a cell near the taper's width would no longer resolve the far kernel's rise.
+COARSEST = 1.0
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,10 @@ class FarFieldOptions:
         margin: room [m] on each side of the run's extent along the reference, for the
             vehicles' deviation from it; a vehicle beyond the mesh gets a NaN far field, which the
             simulator reports as non-finite.
-        max_cells: most cells of the mesh (before zero-padding), a memory guard.
+        max_cells: most cells of the mesh (before zero-padding), a memory and time guard.
+        coarsen: where the mesh at ``cell`` would exceed ``max_cells``, widen both spacings
+            by the least common factor that fits, up to ``COARSEST`` (default; the plant
+            records the cell it used, ``FarField.options.cell``), or raise.
     """
 
     cell: tuple[float, float] = (0.25, 0.25)
@@ -68,6 +74,7 @@ class FarFieldOptions:
     every: int | None = None
     margin: float = 4.0
     max_cells: int = 2**23
+    coarsen: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -107,6 +114,10 @@ class FarFieldOptions:
         if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 16:
             raise FlatswarmError(
                 f"far field option 'max_cells' must be an integer >= 16, got {c!r}"
+            )
+        if not isinstance(self.coarsen, bool):
+            raise FlatswarmError(
+                f"far field option 'coarsen' must be true or false, got {self.coarsen!r}"
             )
 
 
@@ -214,21 +225,52 @@ class FarField:
         return jnp.zeros_like(X).at[:, 1, 1].set(F / P["mass"])
 
 
+def _cells(extent: tuple[float, float], cell: tuple[float, float], options: Any) -> tuple[int, int]:
+    return tuple(  # type: ignore[return-value]
+        math.ceil((e + 2.0 * options.margin) / h) + options.order + 1
+        for e, h in zip(extent, cell, strict=True)
+    )
+
+
 def grid_shape(extent: tuple[float, float], options: FarFieldOptions) -> tuple[int, int]:
     """(M_x, M_y): cells covering a formation of ``extent`` [m] plus the margin on each side
-    and the stencil, or a :class:`FlatswarmError` beyond ``max_cells``."""
-    shape = tuple(
-        math.ceil((e + 2.0 * options.margin) / h) + options.order + 1
-        for e, h in zip(extent, options.cell, strict=True)
-    )
-    Mx, My = shape
+    and the stencil at ``options.cell``, or a :class:`FlatswarmError` beyond ``max_cells``."""
+    Mx, My = _cells(extent, options.cell, options)
     if Mx * My > options.max_cells:
+        hint = (
+            f" even widened to {COARSEST:g} m (coarsen): give a larger 'max_cells', or "
+            'plant_reach "truncated" for the near field alone'
+            if options.coarsen
+            else ": give a coarser 'cell' or a larger 'max_cells'"
+        )
         raise FlatswarmError(
             f"far field mesh of {Mx} x {My} cells (extent {extent[0]:.4g} x {extent[1]:.4g} m at "
-            f"cell {options.cell}) exceeds max_cells = {options.max_cells}: give a coarser "
-            "'cell' or a larger 'max_cells'"
+            f"cell {options.cell}) exceeds max_cells = {options.max_cells}{hint}"
         )
     return Mx, My
+
+
+def fit_cell(extent: tuple[float, float], options: FarFieldOptions) -> FarFieldOptions:
+    """``options`` with its cell widened, both spacings by one factor (to 1 %), until the mesh
+    for ``extent`` fits ``max_cells``; unchanged where it fits, where ``coarsen`` is false, or
+    where no cell up to ``COARSEST`` fits (then :func:`grid_shape` raises). The error grows
+    about like h³ to 0.5 m and more slowly beyond (docs/swarm_scale.md, "The far field"), so a
+    wide formation pays in accuracy, not memory, within that bound."""
+    Mx, My = _cells(extent, options.cell, options)
+    if Mx * My <= options.max_cells or not options.coarsen:
+        return options
+    s = math.sqrt(Mx * My / options.max_cells)
+    while True:
+        cell = (
+            math.ceil(options.cell[0] * s * 1e6) / 1e6,
+            math.ceil(options.cell[1] * s * 1e6) / 1e6,
+        )
+        if max(cell) > max(COARSEST, *options.cell):
+            return options  # nothing fits within the coarsest cell: grid_shape names the limit
+        Mx, My = _cells(extent, cell, options)
+        if Mx * My <= options.max_cells:
+            return replace(options, cell=cell)
+        s *= 1.01
 
 
 def far_field(
@@ -239,9 +281,9 @@ def far_field(
     taper: tuple[float, float] = FAR_TAPER,
 ) -> FarField:
     """The far field of the near part ``downwash_coupling(reach=reach, taper=taper)``, on a mesh
-    for formations up to ``extent`` (width, height) [m]; the kernel's FFT is computed here,
-    once."""
-    opt = options if options is not None else FarFieldOptions()
+    for formations up to ``extent`` (width, height) [m], at the cell :func:`fit_cell` picks
+    (``FarField.options``); the kernel's FFT is computed here, once."""
+    opt = fit_cell(extent, options if options is not None else FarFieldOptions())
     rx, ry = reach_pair(reach, (params.L / 2 + taper[0], taper[1]))
     Mx, My = grid_shape(extent, opt)
     padded = (_smooth(2 * Mx - 1), _smooth(2 * My - 1))
@@ -249,11 +291,19 @@ def far_field(
     # The correlation Σ_c' G((c' − c)h) ρ[c'] as a circular convolution: G(−k h) at k mod S.
     kx = np.fft.fftfreq(padded[0], 1.0 / padded[0]).astype(int)
     ky = np.fft.fftfreq(padded[1], 1.0 / padded[1]).astype(int)
-    d = jnp.stack(jnp.meshgrid(-kx * hx, -ky * hy, indexing="ij"), axis=-1)
-    G = far_kernel(d, params, (rx, ry), taper)
-    G = jnp.where((np.abs(kx)[:, None] < Mx) & (np.abs(ky)[None, :] < My), G, 0.0)
+
+    # One compiled pass over the padded grid: op by op, each of the kernel's steps would make
+    # a grid-sized array (33 M points at 10^6 vehicles, 10 s in all there).
+    @jax.jit
+    def transform(kx: Array, ky: Array) -> Array:
+        d = jnp.stack(jnp.meshgrid(-kx * hx, -ky * hy, indexing="ij"), axis=-1)
+        G = far_kernel(d, params, (rx, ry), taper)
+        G = jnp.where((jnp.abs(kx)[:, None] < Mx) & (jnp.abs(ky)[None, :] < My), G, 0.0)
+        return jnp.fft.rfft2(G)
+
     tw = (float(taper[0]), float(taper[1]))
-    return FarField(params, (rx, ry), tw, opt, (Mx, My), padded, jnp.fft.rfft2(G))
+    hat = transform(jnp.asarray(kx), jnp.asarray(ky))
+    return FarField(params, (rx, ry), tw, opt, (Mx, My), padded, hat)
 
 
 def direct_force(
@@ -293,11 +343,13 @@ def trim(X: Array, accel: Array, field: Any, mass: Array, iterations: int = 6) -
     (N, 2): the initial trim for the true downwash (NOTES.md item 7), which the near part's flat
     map alone leaves off by the far field. A fixed point: the downwash on a vehicle moves by
     about 1 % of the change in the thrusts above, so a few passes settle it to round-off."""
-    for _ in range(iterations):
+
+    def one(_: Any, X: Array) -> Array:
         T, th = X[:, 2, 0], X[:, 2, 1]
         b3 = jnp.stack([-jnp.sin(th), jnp.cos(th)], axis=-1)
         rest = field(X)[:, 1] - (T / mass)[:, None] * b3  # −g e2 + Δ(X)
         f = accel - rest
         X = X.at[:, 2, 0].set(mass * jnp.linalg.norm(f, axis=-1))
-        X = X.at[:, 2, 1].set(jnp.arctan2(-f[:, 0], f[:, 1]))
-    return X
+        return X.at[:, 2, 1].set(jnp.arctan2(-f[:, 0], f[:, 1]))
+
+    return jax.lax.fori_loop(0, iterations, one, X)  # one body compiled, whatever the count
