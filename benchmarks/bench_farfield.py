@@ -39,8 +39,7 @@ from flatswarm.experiments import Scenario, simulate
 from flatswarm.experiments import _simulation as sim
 from flatswarm.experiments._reach import DEFAULT_REACH, run_extent
 from flatswarm.systems import downwash_coupling, load_quadrotor_params
-from flatswarm.systems._downwash import force_formula
-from flatswarm.systems._farfield import FAR_TAPER, direct_force, far_field
+from flatswarm.systems._farfield import FAR_TAPER, direct_force, far_field, full_kernel
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = load_quadrotor_params()
@@ -101,15 +100,10 @@ def sampled_error(n: int, columns: int, receivers: int = 1500) -> dict[str, Any]
     picked = [rng.choice(n, min(n, receivers - 3 * edge), replace=False), np.arange(edge),
               np.arange(n - edge, n), np.arange(n // 2, n // 2 + edge)]  # fmt: skip
     recv = np.unique(np.concatenate(picked))
-    p = PARAMS
-
-    def kern(d: Any) -> Any:
-        on = d[..., 1] > 0
-        dy = jnp.where(on, d[..., 1], 1.0)
-        return jnp.where(on, force_formula(d[..., 0], dy, 1.0, p.L, p.L, p.C2, p.C3), 0.0)
-
     t0 = time.perf_counter()
-    direct = jax.jit(lambda r: jax.lax.map(lambda q: jnp.sum(kern(pos - q[None]) * T), r))
+    direct = jax.jit(
+        lambda r: jax.lax.map(lambda q: jnp.sum(full_kernel(pos - q[None], PARAMS) * T), r)
+    )
     full = np.asarray(direct(pos[recv]))
     direct_s = time.perf_counter() - t0
     near = downwash_coupling(PARAMS, reach=DEFAULT_REACH, taper=FAR_TAPER, capacity=64)

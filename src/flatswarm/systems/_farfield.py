@@ -306,6 +306,14 @@ def far_field(
     return FarField(params, (rx, ry), tw, opt, (Mx, My), padded, hat)
 
 
+def full_kernel(d: Array, p: QuadrotorParams) -> Array:
+    """F_D(δ, 1) [N per N of thrust] at separations d (..., 2), zero for δy ≤ 0: the all-pairs
+    plant's kernel, for checks against the near + far split."""
+    on = d[..., 1] > 0
+    dy = jnp.where(on, d[..., 1], 1.0)  # no inf in the discarded branch
+    return jnp.where(on, force_formula(d[..., 0], dy, 1.0, p.L, p.L, p.C2, p.C3), 0.0)
+
+
 def direct_force(
     pos: Array,
     thrust: Array,
@@ -316,13 +324,7 @@ def direct_force(
     """(N,) Σ_j kernel(p_j − p_i)·T_j, by blocks of rows (float64; O(N²), for checks):
     ``kernel`` defaults to the whole F_D(δ, 1) (zero for δy ≤ 0), the all-pairs plant's force."""
     p = params
-    kern = kernel
-    if kern is None:
-
-        def kern(d: Array) -> Array:
-            on = d[..., 1] > 0
-            dy = jnp.where(on, d[..., 1], 1.0)
-            return jnp.where(on, force_formula(d[..., 0], dy, 1.0, p.L, p.L, p.C2, p.C3), 0.0)
+    kern = kernel if kernel is not None else (lambda d: full_kernel(d, p))
 
     pos = jnp.asarray(pos, jnp.float64)
     T = jnp.asarray(thrust, jnp.float64)
