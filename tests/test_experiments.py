@@ -141,6 +141,23 @@ def test_result_saves_and_plots(tmp_path) -> None:
         assert im.format == "PNG" and im.size[0] > 500
 
 
+def test_figure_of_many_agents_draws_a_sample() -> None:
+    """Above MAX_DRAWN agents a figure draws that many, evenly spaced, and says so: a short run
+    of 10⁶ vehicles keeps its series, and drawing them all took tens of minutes."""
+    from flatswarm.simulation._result import MAX_DRAWN, SimulationResult, drawn
+
+    assert drawn(5).tolist() == [0, 1, 2, 3, 4]
+    idx = drawn(1000)
+    assert idx.size == MAX_DRAWN and idx[0] == 0 and idx[-1] == 999
+    K, N = 3, 200
+    y = np.zeros((K, N, 2))
+    res = SimulationResult(t=0.01 * np.arange(1, K + 1), outputs=y, references=y, inputs=y,
+                           dt=0.01, error_sum=np.zeros(N), error_max=0.0, n=N)  # fmt: skip
+    fig = res.figure()
+    assert len(fig.axes[1].get_lines()) == MAX_DRAWN  # one error line per drawn agent
+    assert fig._suptitle.get_text() == f"{MAX_DRAWN} of {N} agents drawn, evenly spaced by index"
+
+
 def test_singular_runs_are_flagged() -> None:
     """The loop's first failures (step, agent) per check are named, earliest first."""
     from flatswarm.simulation._finish import _NEVER, CHECKS, _check_run

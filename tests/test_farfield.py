@@ -16,7 +16,7 @@ from flatswarm.experiments import _simulation as sim
 from flatswarm.experiments._reach import DEFAULT_REACH, far_field_on, resolve_reach, run_extent
 from flatswarm.neighbours._allocate import sample_outputs
 from flatswarm.simulation import _plant as plant_module
-from flatswarm.simulation._plant import held_remainder
+from flatswarm.simulation._plant import held_remainder, held_shape, plant_step
 from flatswarm.simulation._remainder import RemainderPlant
 from flatswarm.systems import downwash_coupling, load_quadrotor_params
 from flatswarm.systems._farfield import (
@@ -207,27 +207,56 @@ def test_held_remainder_extrapolates_between_evaluations() -> None:
                            validate=False, remainder=rem, every=4)  # fmt: skip
     hold = held_remainder(plant)
     assert hold is not None
-    last = jnp.zeros((2, 2, 4, 2))
+    assert held_shape(plant, 2) == (2, 2, 8)  # no entries named: all r·m of them
+    last = jnp.zeros(held_shape(plant, 2))
     got = []
     for k in range(10):
         X = jnp.full((2, 4, 2), float(k))  # the remainder of step k's state is k²
         held, last = hold(X, jnp.asarray(k), last)
-        got.append(float(held[0, 0, 0]))
+        got.append(float(held[0, 0]))
     # steps 0–3 hold 0; 4–7 extrapolate 16 + j/4·(16 − 0); 8–9 64 + j/4·(64 − 16)
     np.testing.assert_allclose(got, [0, 0, 0, 0, 16, 20, 24, 28, 64, 76], rtol=0, atol=1e-12)
     # a reset (a vehicle removed in the world) at step 6 evaluates now and holds flat: 36, 36;
     # step 8 evaluates as due, and step 9 extrapolates from 36 and 64
-    got, last = [], jnp.zeros((2, 2, 4, 2))
+    got, last = [], jnp.zeros(held_shape(plant, 2))
     for k in range(10):
         X = jnp.full((2, 4, 2), float(k))
         held, last = hold(X, jnp.asarray(k), last, None, jnp.asarray(k == 6))
-        got.append(float(held[0, 0, 0]))
+        got.append(float(held[0, 0]))
     np.testing.assert_allclose(got[5:], [20, 36, 36, 64, 71], rtol=0, atol=1e-12)
     assert held_remainder(base) is None
     assert held_remainder(replace_every(plant, 1)) is None
     unheld = RemainderPlant(plant.subsystem, n=2, coupling=plant.coupling, params=plant.params,
                             validate=False, remainder=rem, hold=False, every=4)  # fmt: skip
     assert held_remainder(unheld) is None  # at every stage: nothing held over steps
+
+
+def test_held_remainder_carries_only_its_entries() -> None:
+    """A remainder that names the entries it writes is held as (N, E): the far field's one entry
+    of eight. The plant's step is the same as with the whole (N, r, m) held, and an entry
+    outside (r, m) is refused, by its index."""
+
+    def rem(X: jnp.ndarray, P: object, alive: object = None) -> jnp.ndarray:
+        return jnp.zeros_like(X).at[:, 1, 1].set(jnp.sin(X[:, 0, 0]) * X[:, 2, 0])
+
+    base = sim.plant_network(Scenario(vehicles=3, columns=1), None)
+    kw = dict(n=3, coupling=base.coupling, params=base.params, validate=False, remainder=rem)
+    whole = RemainderPlant(base.subsystem, **kw, every=5)  # type: ignore[arg-type]
+    some = RemainderPlant(base.subsystem, **kw, every=5, entries=((1, 1),))  # type: ignore[arg-type]
+    assert held_shape(some, 3) == (2, 3, 1) and held_shape(whole, 3) == (2, 3, 8)
+    X = jnp.asarray(np.random.default_rng(1).normal(size=(3, 4, 2))).at[:, 2, 0].add(20.0)
+    U = jnp.ones((3, 2))
+    outs = []
+    for plant in (whole, some):
+        hold = held_remainder(plant)
+        assert hold is not None
+        held, last = hold(X, jnp.asarray(0), jnp.zeros(held_shape(plant, 3)))
+        assert last.shape == held_shape(plant, 3)
+        outs.append(plant_step(plant, 0.01)(X, U, held=held))
+    np.testing.assert_allclose(outs[1], outs[0], rtol=0, atol=1e-15)
+    assert float(jnp.max(jnp.abs(outs[1] - plant_step(base, 0.01)(X, U)))) > 1e-6  # it acts
+    with pytest.raises(fs.FlatswarmError, match=r"'entries'\[1\] = \(4, 0\).*\[0, 4\) x \[0, 2\)"):
+        RemainderPlant(base.subsystem, **kw, entries=((1, 1), (4, 0)))  # type: ignore[arg-type]
 
 
 def replace_every(plant: RemainderPlant, every: int) -> RemainderPlant:

@@ -445,7 +445,7 @@ def test_world_holds_the_far_field_as_simulate_does() -> None:
         out = prog.world_tick(X, ref.inputs[k], alive, k, True, last)
         X, last = out["X"], out["last"]
         worst = max(worst, float(np.max(np.abs(X - ref.states[k]))))
-    assert last.shape == (2, 4, 4, 2) and worst <= 1e-9, worst
+    assert last.shape == (2, 4, 1) and worst <= 1e-9, worst  # the one entry the far field writes
     every_step = simulate(sc, record=True, far=FarFieldOptions(every=1)).result
     assert np.max(np.abs(every_step.states - ref.states)) > 1e-6  # the hold is in force (1e-4)
 

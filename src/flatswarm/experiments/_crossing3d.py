@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..simulation._result import drawn
 from ._scenario import Scenario
 from ._simulation import CrossingResult, simulate
 
@@ -63,7 +64,8 @@ def plot3d(res: CrossingResult, path: str | Path) -> Path:
     ax3 = fig.axes[2]
     P, R = res.positions, res.references
     every = max(1, P.shape[0] // 20)  # markers: a layer flying along y is a point in x–z
-    for i in range(P.shape[1]):
+    shown = drawn(P.shape[1])
+    for i in shown:
         (line,) = ax1.plot(P[:, i, 0], P[:, i, 2], lw=1.2, marker=".", markevery=every,
                            label=f"vehicle {i}")  # fmt: skip
         ax1.plot(R[:, i, 0], R[:, i, 2], ":", color="grey", lw=0.8)
@@ -75,7 +77,8 @@ def plot3d(res: CrossingResult, path: str | Path) -> Path:
     ax3.set_xlabel("t [s]")
     ax3.set_ylabel("z − z_ref [mm]")
     ax3.set_title("altitude error")
-    fig.suptitle(f"3D crossing, {res.scenario.controller}: e_pos = {res.e_pos:.3g} m")
+    some = f" ({shown.size} of {P.shape[1]} vehicles drawn)" if shown.size < P.shape[1] else ""
+    fig.suptitle(f"3D crossing, {res.scenario.controller}: e_pos = {res.e_pos:.3g} m{some}")
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=100)

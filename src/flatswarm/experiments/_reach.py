@@ -108,6 +108,7 @@ def far_plant(sc: Scenario, near: Coupling, options: FarFieldOptions | None) -> 
         v.subsystem(params), n=sc.vehicles, coupling=near,
         params=v.vehicle_params(params, sc.vehicles), validate=False, remainder=ff,
         hold=opt.hold, every=opt.every or 1,  # set by FarFieldOptions: never None
+        entries=FarField.ENTRIES,
     )  # fmt: skip
 
 

@@ -32,7 +32,7 @@ from ..control._measurement import AccelerometerObserver, Observation, ObserverS
 from ..model._flatmap import build_flat_outputs
 from ..model._graph import one_hop
 from ..model._network import Network
-from ..simulation._plant import held_remainder, plant_checks, plant_step
+from ..simulation._plant import held_remainder, held_shape, plant_checks, plant_step
 from ..simulation._setup import Setup
 from ._checks import check_setup
 from ._membership import member_sets
@@ -264,8 +264,7 @@ class Program:
             fn = self._cached(name, f)
         reset = last is None
         if last is None:
-            n, r, m = np.shape(X)
-            last = np.zeros((2, n, r, m) if held_remainder(self.plant) else (0,))
+            last = np.zeros(held_shape(self.plant, np.shape(X)[0]))
         # each output as a numpy view of its buffer (jax.device_get costs 7x more here)
         out = fn(X, U, alive, np.int32(k), last, np.bool_(reset))
         return {key: np.asarray(val) for key, val in out.items()}

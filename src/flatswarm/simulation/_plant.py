@@ -107,7 +107,8 @@ def plant_step(
     With ``probe(Y, U) -> (N,) bool``: ``(X, ok)``, the probe and-ed over the step's
     intermediate points (:func:`rk4_stages`).
     A :class:`RemainderPlant` adds its remainder, held over the step or at every stage; a given
-    ``held`` (N, r, m) is added in its place (a remainder held over several steps).
+    ``held`` (N, E), its ``held_pick`` form, is added in its place (a remainder held over
+    several steps).
     ``blocked``: sum a list's rows block by block (cache-sized; one device), else in one pass.
     ``split``: the coupling at two stages of four (:func:`rk4_split`); None: :func:`splits`. A
     remainder not held (``hold`` false) is still evaluated at all four stages.
@@ -124,7 +125,10 @@ def plant_step(
     def plus(v: Array, Y: Array, held: Array | None, alive: Array | None) -> Array:
         if rem is None:  # nothing added: a plain plant's arithmetic stays bit for bit
             return v
-        return v + (held if held is not None else rem(Y, P, alive))
+        if held is not None:
+            assert isinstance(plant, RemainderPlant)
+            return plant.held_add(v, held)
+        return v + rem(Y, P, alive)
 
     def coupling(Y: Array, nb: Neighbours | None, alive: Array | None) -> Array:
         assert cpl is not None
@@ -142,7 +146,8 @@ def plant_step(
         held: Array | None = None,
     ) -> Any:
         if held is None and rem is not None and hold:
-            held = rem(X, P, alive)
+            assert isinstance(plant, RemainderPlant)
+            held = plant.held_pick(rem(X, P, alive))
         if alive is not None:
             assert probe is None
 
@@ -168,8 +173,9 @@ def plant_step(
 def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
     """For a :class:`RemainderPlant` held (``hold``) and evaluated every ``every`` > 1 steps:
     ``hold(X, k, last, alive=None, reset=False) -> (held, last)``, the remainder at step k's
-    start for ``plant_step``'s ``held``, and its last two evaluations (2, N, r, m), the loop's
-    carry (``simulate``'s scan, the runtime world's tick). Else None.
+    start for ``plant_step``'s ``held`` (N, E), and its last two evaluations (2, N, E) (the
+    plant's ``held_pick`` form, ``held_shape``), the loop's carry (``simulate``'s scan, the
+    runtime world's tick). Else None.
 
     ``reset`` (a traced bool) evaluates it now and holds it flat until the next evaluation, as
     at k = 0: the world resets it when a vehicle is removed, whose wake would otherwise stay in
@@ -183,7 +189,7 @@ def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
         return None
     if not plant.hold or plant.every <= 1:
         return None
-    rem, P, every = plant.remainder, plant.params, plant.every
+    rp, rem, P, every = plant, plant.remainder, plant.params, plant.every
 
     def hold(
         X: Array, k: Array, last: Array, alive: Array | None = None, reset: Any = False
@@ -192,13 +198,22 @@ def held_remainder(plant: Network) -> Callable[..., tuple[Array, Array]] | None:
         first = (k == 0) | reset
 
         def fresh() -> Array:
-            new = rem(X, P, alive)
+            new = rp.held_pick(rem(X, P, alive))
             return jnp.stack([jnp.where(first, new, last[1]), new])
 
         last = jax.lax.cond((j == 0) | first, fresh, lambda: last)
         return last[1] + (j / every) * (last[1] - last[0]), last
 
     return hold
+
+
+def held_shape(plant: Network, n: int) -> tuple[int, ...]:
+    """The shape of ``held_remainder``'s carry for n subsystems: (2, n, E), or (0,) for a plant
+    that holds nothing over steps."""
+    if held_remainder(plant) is None:
+        return (0,)
+    assert isinstance(plant, RemainderPlant)
+    return (2, n, plant.held_width)
 
 
 def plant_checks(plant: Network) -> Callable[..., tuple[Array, Array, Array]]:

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 
+from .._errors import FlatswarmError
 from .._types import Array, JointInput, JointState
 from ..model._network import Network
 
@@ -31,14 +33,29 @@ class RemainderPlant(Network):
             stages (else at every stage).
         every: with ``hold``, :func:`~flatswarm.simulation.simulate` evaluates it at every
             ``every``-th step only and holds it in between, as the runtime's world does.
+        entries: the (order k, axis j) entries of each subsystem's (r, m) that the remainder
+            writes, zero elsewhere; a held value carries these only, (N, E) (the far field
+            writes one entry of eight: at 10⁶ vehicles its hold no longer streams 64 MB through
+            each RK4 stage). None: all r·m.
     """
 
     remainder: Remainder | None = None
     hold: bool = True
     every: int = 1
+    entries: tuple[tuple[int, int], ...] | None = None
 
     def _build(self, P: Any) -> None:
         super()._build(P)
+        if self.entries is not None:
+            seen: set[tuple[int, int]] = set()
+            for i, e in enumerate(self.entries):
+                ok = isinstance(e, tuple) and len(e) == 2 and all(isinstance(v, int) for v in e)
+                if not ok or not (0 <= e[0] < self.r and 0 <= e[1] < self.m) or e in seen:
+                    raise FlatswarmError(
+                        f"remainder plant field 'entries'[{i}] = {e!r} must be a distinct "
+                        f"(order, axis) pair in [0, {self.r}) x [0, {self.m})"
+                    )
+                seen.add(e)
         rem, base = self.remainder, self._maps["vector_field"]
         if rem is not None:
 
@@ -52,5 +69,24 @@ class RemainderPlant(Network):
         return RemainderPlant(
             self.subsystem, self.n, self.coupling, params=params, validate=self.validate,
             guard=self.guard, seed=self.seed, remainder=self.remainder, hold=self.hold,
-            every=self.every,
+            every=self.every, entries=self.entries,
         )  # fmt: skip
+
+    @property
+    def held_width(self) -> int:
+        """E, the entries a held remainder carries per subsystem."""
+        return self.r * self.m if self.entries is None else len(self.entries)
+
+    def held_pick(self, R: Array) -> Array:
+        """The held form (N, E) of a remainder's value R (N, r, m): its ``entries``."""
+        if self.entries is None:
+            return R.reshape(R.shape[0], -1)
+        k, j = (jnp.asarray(v) for v in zip(*self.entries, strict=True))
+        return R[:, k, j]
+
+    def held_add(self, v: Array, held: Array) -> Array:
+        """v (N, r, m) plus a held remainder (N, E) at its ``entries``."""
+        if self.entries is None:
+            return v + held.reshape(v.shape)
+        k, j = (jnp.asarray(e) for e in zip(*self.entries, strict=True))
+        return v.at[:, k, j].add(held)

@@ -9,6 +9,15 @@ from typing import Any
 
 import numpy as np
 
+#: Most agents a figure draws: beyond it, this many evenly spaced ones (their indices kept), so
+#: that a short run of 10⁶ vehicles draws in a second, not in tens of minutes.
+MAX_DRAWN = 64
+
+
+def drawn(n: int, most: int = MAX_DRAWN) -> np.ndarray:
+    """Indices of the agents a figure of n draws: all, or ``most`` evenly spaced."""
+    return np.arange(n) if n <= most else np.unique(np.linspace(0, n - 1, most).astype(int))
+
 
 @dataclass(frozen=True)
 class SimulationResult:
@@ -189,8 +198,9 @@ class SimulationResult:
             raise ValueError("a figure needs the series: run with Record(series=True)")
         fig = Figure(figsize=(10, 4))
         ax1, ax2 = fig.subplots(1, 2)
-        m = self.outputs.shape[-1]
-        for i in range(self.outputs.shape[1]):
+        m, n = self.outputs.shape[-1], self.outputs.shape[1]
+        shown = drawn(n)
+        for i in shown:
             # Each agent's reference is dotted in its own colour, so they can be told apart.
             c = f"C{i % 10}"
             if m >= 2:
@@ -208,6 +218,8 @@ class SimulationResult:
         ax2.set_xlabel("time t [s]")
         ax2.set_ylabel("output error ‖y − y_ref‖")
         ax1.set_title(title or f"e_pos = {self.e_pos:.3g}")
+        if shown.size < n:
+            fig.suptitle(f"{shown.size} of {n} agents drawn, evenly spaced by index", fontsize=9)
         if self.outputs.shape[1] <= 12:
             ax1.legend(fontsize=7)
             ax2.legend(fontsize=7)

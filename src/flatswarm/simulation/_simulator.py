@@ -29,7 +29,7 @@ from ..neighbours._cells import (
     mark_stale,
 )
 from ._finish import _NEVER, CHECKS, _controller_lists, finish
-from ._plant import held_remainder, plant_checks, plant_step
+from ._plant import held_remainder, held_shape, plant_checks, plant_step
 from ._processes import agent_devices, place, to_host
 from ._record import MAX_RECORD_BYTES, Record
 from ._result import SimulationResult
@@ -283,7 +283,7 @@ def _compose(
             "comm_over": jnp.asarray(False),
         }
         if hold is not None:  # the remainder's last two evaluations (step 0 makes both)
-            acc["held"] = jnp.zeros((2, *X0.shape), X0.dtype)
+            acc["held"] = jnp.zeros(held_shape(plant, N), X0.dtype)
         for name in channels:
             acc[f"min:{name}"] = jnp.asarray(jnp.inf)
             acc[f"max:{name}"] = jnp.asarray(-jnp.inf)
