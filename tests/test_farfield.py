@@ -22,6 +22,7 @@ from flatswarm.systems import downwash_coupling, load_quadrotor_params
 from flatswarm.systems._farfield import (
     FAR_TAPER,
     FarFieldOptions,
+    _stencil,
     direct_force,
     far_field,
     far_kernel,
@@ -95,6 +96,59 @@ def test_vehicle_outside_the_mesh_is_nan_not_wrong() -> None:
     assert np.all(np.isfinite(F))
     far = np.asarray(ff.force(pos.at[2, 1].set(40.0), jnp.full(3, 9.81)))
     assert np.all(np.isnan(far[2:])) and np.all(np.isfinite(far[:2]))
+
+
+def _point_updates(ff: object, pos: jnp.ndarray, T: jnp.ndarray) -> np.ndarray:
+    """The far force as order² point updates each way: an oracle for the windowed force."""
+    (hx, hy), (Mx, My), order = ff.options.cell, ff.shape, ff.options.order  # type: ignore[attr-defined]
+    h, lo = jnp.asarray([hx, hy]), order // 2 - 1
+    ok = jnp.all(jnp.isfinite(pos), axis=1)
+    origin = jnp.min(jnp.where(ok[:, None], pos, jnp.inf), axis=0) - (lo + 0.5) * h
+    u = (pos - origin[None]) / h[None]
+    c = jnp.floor(jnp.where(jnp.isfinite(u), u, 0.0)).astype(int)
+    inside = jnp.all((c >= lo) & (c + order - lo - 1 < jnp.asarray([[Mx, My]])), axis=1)
+    inside = inside & ok & jnp.isfinite(T)
+    c = jnp.where(inside[:, None], c, lo)
+    f = u - jnp.floor(u)
+    sx, sy = _stencil(f[:, 0], order), _stencil(f[:, 1], order)
+    rho = jnp.zeros((Mx, My))
+    for a, wa in sx:
+        for b, wb in sy:
+            rho = rho.at[c[:, 0] + a, c[:, 1] + b].add(jnp.where(inside, wa * wb * T, 0.0))
+    grid = ff._convolve(rho)  # type: ignore[attr-defined]
+    out = sum(wa * wb * grid[c[:, 0] + a, c[:, 1] + b] for a, wa in sx for b, wb in sy)
+    return np.asarray(jnp.where(inside, out, jnp.nan))
+
+
+@pytest.mark.parametrize("order", [2, 4])
+def test_windowed_spreading_equals_point_updates(order: int) -> None:
+    """The stencil spread and read back in one window per vehicle is the order² point updates'
+    sum, at the mesh's last cells inside and first outside, and with non-finite positions and
+    thrusts (NaN there); a finite vehicle 10¹² m away is outside (NaN), not wrapped into it."""
+    ff = far_field(PARAMS, DEFAULT_REACH, (10.0, 10.0), FarFieldOptions(margin=0.0, order=order))
+    (hx, hy), (Mx, My) = ff.options.cell, ff.shape
+    lo = order // 2 - 1
+    rng = np.random.default_rng(3)
+    pos = np.concatenate([rng.uniform(0.0, 10.0, (40, 2)), [[0.0, 0.0]]])
+    # the origin is the lower corner less (lo + 0.5) cells: the last cell inside starts at u =
+    # M − order + lo, the first outside at one more
+    edge = [(Mx - order + lo + f - lo - 0.5) * hx for f in (0.5, 0.999, 1.001, 1.5)]
+    pos = np.concatenate([pos, [[x, 5.0] for x in edge], [[5.0, (My - order + 0.2) * hy]]])
+    T = 9.81 * (1.0 + 0.1 * np.sin(np.arange(len(pos))))
+    got = np.asarray(ff.force(jnp.asarray(pos), jnp.asarray(T)))
+    want = _point_updates(ff, jnp.asarray(pos), jnp.asarray(T))
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    assert np.isnan(got).sum() >= 2 and np.isfinite(got[:41]).all()  # edge cells of both kinds
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-12, atol=1e-15)
+    bad = pos.copy()
+    bad[3], bad[7, 1], bad[9, 0] = [np.nan, 1.0], np.inf, 1e12
+    Tb = T.copy()
+    Tb[11] = np.nan
+    got = np.asarray(ff.force(jnp.asarray(bad), jnp.asarray(Tb)))
+    assert np.isnan(got[[3, 7, 9, 11]]).all()
+    want = _point_updates(ff, jnp.asarray(bad), jnp.asarray(Tb))
+    rest = np.setdiff1d(np.arange(41), [3, 7, 9, 11])
+    np.testing.assert_allclose(got[rest], want[rest], rtol=1e-12, atol=1e-15)
 
 
 def _run(n: int, reach: str, duration: float) -> float:
@@ -257,6 +311,8 @@ def test_held_remainder_carries_only_its_entries() -> None:
     assert float(jnp.max(jnp.abs(outs[1] - plant_step(base, 0.01)(X, U)))) > 1e-6  # it acts
     with pytest.raises(fs.FlatswarmError, match=r"'entries'\[1\] = \(4, 0\).*\[0, 4\) x \[0, 2\)"):
         RemainderPlant(base.subsystem, **kw, entries=((1, 1), (4, 0)))  # type: ignore[arg-type]
+    with pytest.raises(fs.FlatswarmError, match=r"'entries' must be a non-empty tuple"):
+        RemainderPlant(base.subsystem, **kw, entries=())  # type: ignore[arg-type]
 
 
 def replace_every(plant: RemainderPlant, every: int) -> RemainderPlant:

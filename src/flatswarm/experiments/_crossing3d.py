@@ -73,7 +73,8 @@ def plot3d(res: CrossingResult, path: str | Path) -> Path:
         ax2.plot(R[:, i, 0], R[:, i, 1], ":", color="grey", lw=0.8)
         ax3.plot(res.t, 1e3 * (P[:, i, 2] - R[:, i, 2]), lw=1.2, color=line.get_color())
     ax1.set_ylim(R[..., 2].min() - 0.5, R[..., 2].max() + 0.5)
-    ax1.legend(fontsize=7, loc="lower right")
+    if P.shape[1] <= 12:
+        ax1.legend(fontsize=7, loc="lower right")
     ax3.set_xlabel("t [s]")
     ax3.set_ylabel("z − z_ref [mm]")
     ax3.set_title("altitude error")

@@ -47,6 +47,11 @@ class RemainderPlant(Network):
     def _build(self, P: Any) -> None:
         super()._build(P)
         if self.entries is not None:
+            if not isinstance(self.entries, tuple) or not self.entries:
+                raise FlatswarmError(
+                    "remainder plant field 'entries' must be a non-empty tuple of (order, axis) "
+                    f"pairs, or None for all of them, got {self.entries!r}"
+                )
             seen: set[tuple[int, int]] = set()
             for i, e in enumerate(self.entries):
                 ok = isinstance(e, tuple) and len(e) == 2 and all(isinstance(v, int) for v in e)

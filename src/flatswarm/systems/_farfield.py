@@ -199,11 +199,11 @@ class FarField:
         finite = jnp.all(jnp.isfinite(pos), axis=1, keepdims=True)
         origin = jnp.min(jnp.where(finite, pos, jnp.inf), axis=0) - (lo + 0.5) * h
         u = (pos - origin[None]) / h[None]
-        c = jnp.floor(u).astype(jnp.int32)
         top = jnp.asarray([[Mx, My]])
-        inside = jnp.all((c >= lo) & (c + order - lo - 1 < top), axis=1)
+        # Tested on u before the cast to int32, which a vehicle 2³¹ cells away would wrap.
+        inside = jnp.all((u >= lo) & (u < top - (order - lo - 1)), axis=1)
         inside = inside & finite[:, 0] & jnp.isfinite(w)
-        c = jnp.where(inside[:, None], c, lo)
+        c = jnp.where(inside[:, None], jnp.floor(u), lo).astype(jnp.int32)
         f = u - jnp.floor(u)
         sx = jnp.stack([wt for _, wt in _stencil(f[:, 0], order)], axis=1)  # (N, order)
         sy = jnp.stack([wt for _, wt in _stencil(f[:, 1], order)], axis=1)
@@ -214,7 +214,7 @@ class FarField:
         # reading back take 0.24 s in windows against 0.69 s as order² point updates each.
         start = c - lo
         rho = jax.lax.scatter_add(
-            jnp.zeros((Mx, My), pos.dtype), start, src, _SCATTER, mode=_IN_BOUNDS
+            jnp.zeros((Mx, My), src.dtype), start, src, _SCATTER, mode=_IN_BOUNDS
         )
         grid = self._convolve(rho)
         patch = jax.lax.gather(grid, start, _GATHER, (order, order), mode=_IN_BOUNDS)
