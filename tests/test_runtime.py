@@ -36,6 +36,7 @@ from flatswarm.runtime import (
 from flatswarm.runtime._exchange import lost
 from flatswarm.runtime._messages import WORLD
 from flatswarm.runtime._transport import free_endpoint
+from flatswarm.runtime._world import _World
 from flatswarm.systems import FarFieldOptions
 
 LAY = Layouts(r=4, m=2, q=0, K=3)
@@ -231,6 +232,9 @@ def _garbage(endpoint: str, run: str, seen: dict[str, Any], stop: threading.Even
         for k, blob in [*sent, *many]:
             session.put(k, blob)
         seen["sent"] = list(sent.values()) + [r for r, n in many.values() for _ in range(n)]
+    sent_event = seen.get("sent_event")
+    if sent_event is not None:
+        sent_event.set()
     while not stop.is_set():
         time.sleep(0.02)
     sub.undeclare()
@@ -238,11 +242,23 @@ def _garbage(endpoint: str, run: str, seen: dict[str, Any], stop: threading.Even
     seen["keys"] = keys
 
 
-def test_fly_n3_matches_simulate_and_survives_garbage() -> None:
+def test_fly_n3_matches_simulate_and_survives_garbage(monkeypatch: pytest.MonkeyPatch) -> None:
     sc = Scenario(vehicles=3, controller="exact", duration=1.0)
     run, endpoint = f"t{os.getpid()}g", free_endpoint()
-    seen: dict[str, Any] = {}
+    sent_event = threading.Event()
+    seen: dict[str, Any] = {"sent_event": sent_event}
     stop = threading.Event()
+    # the world holds tick 6's measurement until the garbage is out, then lets it drain: on a
+    # loaded machine the 94 ticks left could otherwise end before the vehicles read it (a CI
+    # run counted only the world's own rejection)
+    publish = _World.publish
+
+    def held(self: _World, tick: int, *args: Any, **kwargs: Any) -> Any:
+        if tick == 6 and sent_event.wait(60):
+            time.sleep(0.5)
+        return publish(self, tick, *args, **kwargs)
+
+    monkeypatch.setattr(_World, "publish", held)
     th = threading.Thread(target=_garbage, args=(endpoint, run, seen, stop), daemon=True)
     th.start()
     try:
