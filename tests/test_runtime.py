@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 
 from flatswarm import FlatswarmError
+from flatswarm import simulate as fs_simulate
 from flatswarm.cli import main
-from flatswarm.experiments import Scenario, scenario_setup, simulate
+from flatswarm.experiments import Scenario, scenario_setup, simulate, simulate_cutoffs
 from flatswarm.runtime import (
     FlightError,
     FlightOptions,
@@ -464,6 +465,30 @@ def test_world_holds_the_far_field_as_simulate_does() -> None:
     assert last.shape == (2, 4, 1) and worst <= 1e-9, worst  # the one entry the far field writes
     every_step = simulate(sc, record=True, far=FarFieldOptions(every=1)).result
     assert np.max(np.abs(every_step.states - ref.states)) > 1e-6  # the hold is in force (1e-4)
+
+    # every path's summary names its plant's mesh: the scenario's, a Setup's, the sweep's
+    def mesh(plant: Any) -> dict[str, list[Any]]:
+        return {"cell_m": list(plant.remainder.options.cell), "mesh": list(plant.remainder.shape)}
+
+    assert ref.meta["far_field"] == ref.summary()["far_field"] == mesh(prog.plant)
+    short = sc.with_(duration=0.05)  # a shorter run: a smaller extent, another mesh
+    setup = scenario_setup(short)
+    assert fs_simulate(setup).meta["far_field"] == mesh(setup.plant) != mesh(prog.plant)
+    (cut,) = simulate_cutoffs(short, [(3.0, 3.0)])
+    assert cut.summary()["far_field"] == mesh(setup.plant)
+    assert "far_field" not in simulate(sc.with_(plant_reach="truncated", duration=0.05)).summary()
+
+
+@pytest.mark.slow
+def test_fly_far_field_matches_simulate() -> None:
+    """``fly`` of a far-field plant: simulate's states to 1e-9, and the same mesh reported."""
+    sc = Scenario(vehicles=4, columns=2, spacing=2.0, column_spacing=2.0, plant_reach="far",
+                  controller="approximate", duration=0.3)  # fmt: skip
+    res = fly(scenario_setup(sc))
+    ref = simulate(sc, record=True)
+    assert res.states.shape == ref.states.shape == (30, 4, 4, 2)
+    assert np.max(np.abs(res.states - ref.states)) <= 1e-9
+    assert res.stats["far_field"] == ref.summary()["far_field"]
 
 
 # -- any Setup: 3D quadrotors and a user's network -----------------------------------------

@@ -127,12 +127,3 @@ def far_trim(net: RemainderPlant, X0: Array, accel: Array) -> Array:
         return trim(X0, accel, lambda X: vf(X, zero, P, None, nb) + rem(X, P), P["mass"])
 
     return trimmed(X0, accel)
-
-
-def far_meta(plant: Any) -> dict[str, Any]:
-    """``{"far_field": {"cell_m", "mesh"}}``, the mesh a plant's far field used (``fit_cell``
-    may have widened its cell), or {} for a plant without one."""
-    ff = getattr(plant, "remainder", None)
-    if not isinstance(ff, FarField):
-        return {}
-    return {"far_field": {"cell_m": list(ff.options.cell), "mesh": list(ff.shape)}}

@@ -37,7 +37,7 @@ from ..simulation._result import SimulationResult
 from ..simulation._simulator import Record, finish, rollout
 from ..simulation._simulator import simulate as run_simulation
 from ..systems._farfield import FAR_TAPER, FarFieldOptions
-from ._reach import far_field_on, far_meta, far_plant, far_trim
+from ._reach import far_field_on, far_plant, far_trim
 from ._scenario import ALL_PAIRS_MAX, MAX_CAPACITY, Scenario
 
 R = TypeVar("R")
@@ -386,10 +386,9 @@ def simulate(
         far: the far field's mesh options, where the plant has one (:func:`plant_network`).
     """
     with_channels = sc.vehicles <= ALL_PAIRS_MAX if channels_on is None else channels_on
-    built: dict[str, Any] = {}  # the last run's plant, for its far field's mesh
 
     def run(caps: Capacities) -> SimulationResult:
-        plant = built["plant"] = plant_network(sc, caps, far)
+        plant = plant_network(sc, caps, far)
         return run_simulation(
             plant, controller(sc, caps=caps), initial_state(sc, plant), reference(sc),
             t1=sc.steps * sc.dt, dt=sc.dt,
@@ -398,7 +397,7 @@ def simulate(
         )  # fmt: skip
 
     res, reruns = size_capacities(sc).run_growing(run, fixed=sc.capacity is not None)
-    meta = {**res.meta, "controller": sc.controller, "reruns": reruns, **far_meta(built["plant"])}
+    meta = {**res.meta, "controller": sc.controller, "reruns": reruns}
     return CrossingResult(sc, replace(res, meta=meta))
 
 

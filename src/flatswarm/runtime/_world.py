@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import FlatswarmError
+from ..simulation._remainder import remainder_meta
 from ..simulation._setup import Setup
 from . import _messages as msg
 from ._checks import check_memory, check_setup
@@ -329,6 +330,7 @@ def run_world(
                          startup=t_ready - t_start, run_s=t_end - t_ready,
                          total=time.monotonic() - t_start)  # fmt: skip
         stats["missing_reports"] = sorted(live - set(reports))
+        stats.update(remainder_meta(prog.plant))  # the far field's mesh, as simulate says it
         result = FlightResult(setup, opt, body["states"], body["inputs"], body["errors"], stats)
         if body["failure"] is not None:
             raise FlightError(body["failure"], stats)

@@ -14,6 +14,7 @@ from .._errors import FlatswarmError, NonFiniteError, SingularityError
 from ..control import AbstractController
 from ..model._network import Network
 from ..neighbours._cells import CapacityError, CellList
+from ._remainder import remainder_meta
 from ._result import SimulationResult
 from ._setup import Reference, tracked_axes
 
@@ -105,6 +106,7 @@ def finish(
         n=N,
         diagnostics={k[5:]: series[k] for k in series if k.startswith("diag:")},
         tracked=tracked_axes(tracked, plant.state_shape[2]),
+        meta=remainder_meta(plant),
     )
 
 

@@ -82,16 +82,28 @@ class RemainderPlant(Network):
         """E, the entries a held remainder carries per subsystem."""
         return self.r * self.m if self.entries is None else len(self.entries)
 
+    def _held_index(self) -> tuple[Array, Array]:
+        assert self.entries is not None
+        k, j = zip(*self.entries, strict=True)
+        return jnp.asarray(k), jnp.asarray(j)
+
     def held_pick(self, R: Array) -> Array:
         """The held form (N, E) of a remainder's value R (N, r, m): its ``entries``."""
         if self.entries is None:
             return R.reshape(R.shape[0], -1)
-        k, j = (jnp.asarray(v) for v in zip(*self.entries, strict=True))
+        k, j = self._held_index()
         return R[:, k, j]
 
     def held_add(self, v: Array, held: Array) -> Array:
         """v (N, r, m) plus a held remainder (N, E) at its ``entries``."""
         if self.entries is None:
             return v + held.reshape(v.shape)
-        k, j = (jnp.asarray(e) for e in zip(*self.entries, strict=True))
+        k, j = self._held_index()
         return v.at[:, k, j].add(held)
+
+
+def remainder_meta(plant: Network) -> dict[str, Any]:
+    """What a plant's remainder says of itself in a run's summary (its ``meta()``, e.g. the far
+    field's mesh), or {} for a plant without one or a remainder that says nothing."""
+    describe = getattr(getattr(plant, "remainder", None), "meta", None)
+    return dict(describe()) if callable(describe) else {}

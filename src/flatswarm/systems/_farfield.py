@@ -234,6 +234,11 @@ class FarField:
     #: The (order, axis) entries of Δ it writes: the vertical velocity's (order 2).
     ENTRIES = ((1, 1),)
 
+    def meta(self) -> dict[str, Any]:
+        """What a run's summary says of it: ``{"far_field": {"cell_m", "mesh"}}``, the mesh
+        used (``coarsen`` may have widened the cell)."""
+        return {"far_field": {"cell_m": list(self.options.cell), "mesh": list(self.shape)}}
+
     def __call__(self, X: Array, P: Any, alive: Array | None = None) -> Array:
         """The far field's part of Δ(X), (N, r, m): F/m on the vertical velocity (order 2)."""
         T = X[:, 2, 0] if alive is None else jnp.where(alive, X[:, 2, 0], 0.0)
