@@ -4,13 +4,14 @@
 #   bash benchmarks/gpu_scale.sh            # from the repository root
 #
 # Installs flatswarm with JAX's CUDA 12 wheels into .venv-gpu, then times the approximate
-# controller (500 steps, spacing 2 x 2 m, stagger 0.0015 m) on the truncated plant at N = 10^4,
-# 10^5, 10^6 (1000 columns) and 10^7 (2500 columns), on the far-field plant (near lists plus the
-# particle mesh, the default "auto" above 256 vehicles) at N = 10^4, 10^5 and 10^6, and exact
-# (truncated) at N = 1024, each in a fresh process (compile included). RUNS=quick keeps 10^5
-# truncated, 10^5 far and 10^6 truncated only. Prints
-# one JSON line per run and a summary table; writes benchmarks/results/gpu_scale.json. Needs no
-# network beyond pip.
+# controller (500 steps, spacing 2 x 2 m, stagger 0.0015 m, 0.0005 m at 10^7) on the truncated
+# plant at N = 10^4, 10^5, 10^6 (1000 columns) and 10^7 (2500 columns; its estimate, 38 GiB,
+# needs a host of 48 GiB or more: the budget is 80 % of the host's memory), on the far-field
+# plant (near lists plus the particle mesh, the default "auto" above 256 vehicles) at N = 10^4,
+# 10^5 and 10^6, and exact (truncated) at N = 1024, each in a fresh process (compile included).
+# RUNS=quick keeps 10^5 truncated, 10^5 far and 10^6 truncated only. Prints one JSON line per
+# run and a summary table; writes benchmarks/results/gpu_scale.json. Needs no network beyond
+# pip.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv-gpu}
@@ -26,6 +27,8 @@ import jax
 print("devices:", jax.devices(), flush=True)
 import os
 big = ((10_000, 100), (100_000, 100), (1_000_000, 1000), (10_000_000, 2500))
+# a layer's columns must span less than its spacing: stagger·(C − 1) < 2 m
+stagger = {100: "0.0015", 1000: "0.0015", 2500: "0.0005", 32: "0.0015"}
 runs = [("approximate", n, c, "truncated") for n, c in big]
 runs += [("approximate", n, c, "far") for n, c in big[:3]] + [("exact", 1024, 32, "truncated")]
 if os.environ.get("RUNS") == "quick":
@@ -34,7 +37,7 @@ if os.environ.get("RUNS") == "quick":
 rows = []
 for ctrl, n, c, reach in runs:
     cmd = [sys.executable, "-m", "flatswarm", "simulate", "--vehicles", str(n), "--columns",
-           str(c), "--spacing", "2", "--column-spacing", "2", "--stagger", "0.0015",
+           str(c), "--spacing", "2", "--column-spacing", "2", "--stagger", stagger[c],
            "--plant-reach", reach, "--controller", ctrl, "--json"]
     t0 = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=580)

@@ -225,6 +225,47 @@ def test_estimate_and_size_limits(capsys: pytest.CaptureFixture[str]) -> None:
     assert big.estimate().memory_bytes < MEMORY_BUDGET
 
 
+def test_estimate_counts_the_far_field_mesh(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The far field's padded mesh is in the estimate, for the mesh the plant would lay over the
+    run's extent along the reference; the budget is 80 % of the machine, at least 8 GiB."""
+    from flatswarm.experiments import Scenario
+    from flatswarm.experiments._reach import run_extent
+    from flatswarm.experiments._scenario_size import (
+        FAR_BYTES_PER_PADDED_CELL,
+        MEMORY_BUDGET,
+        budget,
+        far_mesh_bytes,
+    )  # fmt: skip
+    from flatswarm.systems._farfield import mesh_plan
+
+    for kw in ({"vehicles": 300, "columns": 10}, {"vehicles": 1000, "columns": 7, "duration": 2.0},
+               {"vehicles": 2000, "columns": 40, "stagger": 0.002, "speed": 3.0}):  # fmt: skip
+        sc = Scenario(spacing=2.0, column_spacing=2.0, controller="approximate", **kw)
+        _, (Sx, Sy) = mesh_plan(run_extent(sc))
+        assert far_mesh_bytes(sc) == FAR_BYTES_PER_PADDED_CELL * Sx * Sy > 0
+        near = sc.with_(plant_reach="truncated")
+        assert sc.estimate().memory_bytes - near.estimate().memory_bytes == far_mesh_bytes(sc)
+        assert far_mesh_bytes(near) == 0.0
+    # 10^6 in 1000 columns: the mesh coarsened to fit max_cells, 1.6 GB on top of the rest
+    sc = Scenario(vehicles=10**6, columns=1000, spacing=2.0, column_spacing=2.0, stagger=0.0015,
+                  controller="approximate")  # fmt: skip
+    assert 1.5e9 < far_mesh_bytes(sc) < 1.7e9
+    assert far_mesh_bytes(Scenario(system="quadrotor3d", vehicles=400)) == 0.0  # none in 3D
+    assert budget() >= MEMORY_BUDGET
+    import os
+
+    monkeypatch.setattr(os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096}.get(name, 2**25))
+    assert budget() == 0.8 * 4096 * 2**25  # 128 GiB: 102.4 GiB
+    monkeypatch.setattr(os, "sysconf", lambda name: 1)
+    assert budget() == MEMORY_BUDGET
+    # a GPU host's 10^7 fits its budget; here, or on an 8 GiB one, the run is refused
+    monkeypatch.setattr(os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096}.get(name, 2**25))
+    Scenario(vehicles=10**7, columns=2500, spacing=2.0, column_spacing=2.0, stagger=0.0005)
+    monkeypatch.setattr(os, "sysconf", lambda name: 1)
+    with pytest.raises(FlatswarmError, match=r"budget of 8 GiB \(80% of this machine"):
+        Scenario(vehicles=10**7, columns=2500, spacing=2.0, column_spacing=2.0, stagger=0.0005)
+
+
 @pytest.mark.parametrize(
     ("changes", "match"),
     [

@@ -27,6 +27,7 @@ from hypothesis.configuration import set_hypothesis_home_dir
 from flatswarm import FlatswarmError
 from flatswarm.cli import main
 from flatswarm.experiments import Scenario
+from flatswarm.experiments._scenario_size import budget
 
 if importlib.util.find_spec("pytest_timeout") is not None:
     pytestmark = pytest.mark.timeout(120)
@@ -171,7 +172,7 @@ def _fake_simulate(sc: Scenario, progress: Any = None, record: Any = None) -> _F
     if progress is not None:  # a long run reports progress; the stand-in says it is done
         progress(sc.steps, sc.steps)
     est = sc.estimate()
-    assert est.steps <= 10**7 and est.memory_bytes <= 8 * 2**30
+    assert est.steps <= 10**7 and est.memory_bytes <= budget()
     assert abs(est.steps * sc.dt - sc.duration) <= 1e-9 * sc.duration
     if sc.rho > 100:
         raise FlatswarmError("thrust of vehicle 1 reached -1 N <= 0 at t=0.01 s")

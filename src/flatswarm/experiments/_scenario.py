@@ -133,8 +133,8 @@ class Scenario:
     ``capacity``, ``climbs`` (3D runs model-based, capacities sized along the reference).
 
     The run's size is bounded too: at most the vehicle's ``max_steps`` steps (planar
-    ``MAX_STEPS``, 3D 10⁶) and ``MEMORY_BUDGET`` bytes by
-    :meth:`estimate`, checked before anything is allocated.
+    ``MAX_STEPS``, 3D 10⁶) and, by :meth:`estimate`, 80 % of the machine's memory (at least
+    ``MEMORY_BUDGET``, 8 GiB), checked before anything is allocated.
     """
 
     vehicles: int = 4
@@ -205,11 +205,12 @@ class Scenario:
 
         Memory: a working set of about 4 KiB per vehicle for the loop and its neighbour lists,
         plus the vehicle's ``pair_bytes``·N² (planar 64) where downwash is summed over all
-        pairs; the series (states, inputs, references, two channels, 15·8 bytes per
-        vehicle-step) are kept only while they fit
-        ``SERIES_AUTO_BYTES``. Time: about 3 µs per vehicle-step plus 10 ns · N² per step for
-        all pairs, an order of magnitude from the CPU benchmarks only (compilation not
-        included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
+        pairs, plus the far field's zero-padded mesh where the plant has one (about 48 bytes a
+        padded cell, for the mesh the layout's extent over the run needs); the series (states,
+        inputs, references, two channels, 15·8 bytes per vehicle-step) are kept only while
+        they fit ``SERIES_AUTO_BYTES``. Time: about 3 µs per vehicle-step plus 10 ns · N² per
+        step for all pairs, an order of magnitude from the CPU benchmarks only (compilation
+        not included). Cheap: nothing of size N is built, so it can refuse N = 10⁹ at once.
         """
         return _size.estimate(self)
 

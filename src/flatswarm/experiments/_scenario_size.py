@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from typing import TYPE_CHECKING, NamedTuple
 
 from .._errors import FlatswarmError
@@ -15,8 +16,24 @@ if TYPE_CHECKING:
 #: Most simulation steps (duration / dt) one planar scenario may ask for (each vehicle's
 #: ``max_steps``).
 MAX_STEPS = PLANAR.max_steps
-#: Most memory [bytes] a run may need by :meth:`Scenario.estimate` (8 GiB).
+#: The least memory budget [bytes] (8 GiB): a run may need the larger of this and
+#: ``MEMORY_FRACTION`` of the machine's memory by :meth:`Scenario.estimate` (:func:`budget`).
 MEMORY_BUDGET = 8 * 2**30
+#: Share of the machine's physical memory a run may need by its estimate.
+MEMORY_FRACTION = 0.8
+#: Peak bytes per cell of the far field's zero-padded mesh: its kernel's FFT and the FFT
+#: temporaries of one evaluation (measured: 40 at 10^5 vehicles on 2.8e7 padded cells).
+FAR_BYTES_PER_PADDED_CELL = 48
+
+
+def budget() -> float:
+    """Most memory [bytes] a run may need by its estimate: ``MEMORY_FRACTION`` of this
+    machine's physical memory, at least ``MEMORY_BUDGET`` (where the memory cannot be read)."""
+    try:
+        phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        phys = 0
+    return max(float(MEMORY_BUDGET), MEMORY_FRACTION * float(phys))
 
 
 class Estimate(NamedTuple):
@@ -48,8 +65,31 @@ def estimate(sc: Scenario) -> Estimate:
     series = k * 15 * 8 * n
     pair_bytes = sc.vehicle.pair_bytes
     memory = 4096 * n + pair_bytes * pairs + (series if series <= SERIES_AUTO_BYTES else 0)
+    memory += far_mesh_bytes(sc) if math.isfinite(n) else 0.0  # 10^400 vehicles: inf already
     seconds = k * (3e-6 * n + 1e-8 * pairs)
     return Estimate(steps=k, memory_bytes=memory, seconds=seconds)
+
+
+def far_mesh_bytes(sc: Scenario) -> float:
+    """The far field's mesh [bytes], where the plant has one: the default mesh
+    (``FarFieldOptions``) for the planar layout's extent over the run (its width v·T plus the
+    columns, its height the layers plus the stagger, or the explicit ``altitudes``;
+    ``Scenario``'s layout), 0 otherwise."""
+    from ..systems._farfield import FarFieldOptions, mesh_plan
+    from ._reach import far_field_on
+
+    if not far_field_on(sc.plant_reach, sc.vehicles, sc.vehicle):
+        return 0.0
+    C, L = sc.columns, sc.layers
+    width = sc.speed * sc.duration * (L > 1) + sc.column_spacing * (C - 1)
+    height = sc.spacing * (L - 1) + sc.stagger * (C - 1)
+    if sc.altitudes:
+        height = max(sc.altitudes) - min(sc.altitudes)
+    try:
+        _, (Sx, Sy) = mesh_plan((width, height), FarFieldOptions())
+    except FlatswarmError:
+        return 0.0  # no mesh fits: the plant refuses the run when it is built, naming the limit
+    return float(FAR_BYTES_PER_PADDED_CELL * Sx * Sy)
 
 
 def check_size(sc: Scenario) -> None:
@@ -61,10 +101,11 @@ def check_size(sc: Scenario) -> None:
             f"over all N² pairs, at most {most} vehicles (got {sc.vehicles}); give a reach "
             f'{sc.vehicle.reach_names} or "auto"'
         )
-    est = sc.estimate()
-    if est.memory_bytes > MEMORY_BUDGET:
+    est, most_bytes = sc.estimate(), budget()
+    if est.memory_bytes > most_bytes:
         raise FlatswarmError(
             f"scenario field 'vehicles' ({quote(sc.vehicles)}) over {est.steps} steps needs "
-            f"about {_gib(est.memory_bytes)}, more than the budget of {_gib(MEMORY_BUDGET)} "
+            f"about {_gib(est.memory_bytes)}, more than the budget of {_gib(most_bytes)} "
+            f"({MEMORY_FRACTION:.0%} of this machine's memory, at least {_gib(MEMORY_BUDGET)}) "
             f"(estimate: {est}); use fewer 'vehicles' or fewer steps ('duration', 'dt')"
         )

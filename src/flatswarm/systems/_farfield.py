@@ -295,6 +295,22 @@ def fit_cell(extent: tuple[float, float], options: FarFieldOptions) -> FarFieldO
         s *= 1.01
 
 
+def _plan(
+    extent: tuple[float, float], options: FarFieldOptions | None
+) -> tuple[FarFieldOptions, tuple[tuple[int, int], tuple[int, int]]]:
+    opt = fit_cell(extent, options if options is not None else FarFieldOptions())
+    Mx, My = grid_shape(extent, opt)
+    return opt, ((Mx, My), (_smooth(2 * Mx - 1), _smooth(2 * My - 1)))
+
+
+def mesh_plan(
+    extent: tuple[float, float], options: FarFieldOptions | None = None
+) -> tuple[tuple[int, int], tuple[int, int]]:
+    """((M_x, M_y), padded): the mesh :func:`far_field` lays for ``extent`` [m] and its
+    zero-padded FFT shape, without building it (a :class:`FlatswarmError` where none fits)."""
+    return _plan(extent, options)[1]
+
+
 def far_field(
     params: QuadrotorParams,
     reach: tuple[float, float],
@@ -305,10 +321,8 @@ def far_field(
     """The far field of the near part ``downwash_coupling(reach=reach, taper=taper)``, on a mesh
     for formations up to ``extent`` (width, height) [m], at the cell :func:`fit_cell` picks
     (``FarField.options``); the kernel's FFT is computed here, once."""
-    opt = fit_cell(extent, options if options is not None else FarFieldOptions())
+    opt, ((Mx, My), padded) = _plan(extent, options)
     rx, ry = reach_pair(reach, (params.L / 2 + taper[0], taper[1]))
-    Mx, My = grid_shape(extent, opt)
-    padded = (_smooth(2 * Mx - 1), _smooth(2 * My - 1))
     hx, hy = opt.cell
     # The correlation Σ_c' G((c' − c)h) ρ[c'] as a circular convolution: G(−k h) at k mod S.
     kx = np.fft.fftfreq(padded[0], 1.0 / padded[0]).astype(int)
