@@ -260,10 +260,28 @@ def test_estimate_counts_the_far_field_mesh(monkeypatch: pytest.MonkeyPatch) -> 
     assert budget() == MEMORY_BUDGET
     # a GPU host's 10^7 fits its budget; here, or on an 8 GiB one, the run is refused
     monkeypatch.setattr(os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096}.get(name, 2**25))
-    Scenario(vehicles=10**7, columns=2500, spacing=2.0, column_spacing=2.0, stagger=0.0005)
+    big = {"vehicles": 10**7, "columns": 2500, "spacing": 2.0, "column_spacing": 2.0,
+           "stagger": 0.0005, "plant_reach": "truncated", "controller": "approximate"}  # fmt: skip
+    Scenario(**big)  # type: ignore[arg-type]
     monkeypatch.setattr(os, "sysconf", lambda name: 1)
     with pytest.raises(FlatswarmError, match=r"budget of 8 GiB \(80% of this machine"):
-        Scenario(vehicles=10**7, columns=2500, spacing=2.0, column_spacing=2.0, stagger=0.0005)
+        Scenario(**big)  # type: ignore[arg-type]
+    # more columns than vehicles, a climb, and layouts past float range: still an estimate
+    wide = Scenario(vehicles=300, columns=100000, spacing=2.0, column_spacing=2.0,
+                    plant_reach="far", stagger=0.0)  # fmt: skip
+    _, (Sx, Sy) = mesh_plan(run_extent(wide))
+    assert far_mesh_bytes(wide) == FAR_BYTES_PER_PADDED_CELL * Sx * Sy
+    climb = Scenario(vehicles=40, columns=4, spacing=2.0, column_spacing=2.0, plant_reach="far",
+                     climbs=((3, 100.0, 1.0, 4.0),), controller="approximate")  # fmt: skip
+    _, (Sx, Sy) = mesh_plan(run_extent(climb))
+    assert FAR_BYTES_PER_PADDED_CELL * Sx * Sy <= far_mesh_bytes(climb) <= 2.0 * 48 * Sx * Sy
+    for kw in ({"vehicles": 10**307, "spacing": 1000.0}, {"vehicles": 10**308}):
+        with pytest.raises(FlatswarmError, match="'vehicles'"):
+            Scenario(plant_reach="far", **kw)  # type: ignore[arg-type]
+    for alts in ("abc", 5, [1, "a", 2]):  # unchecked when check_time's message asks
+        with pytest.raises(FlatswarmError):
+            Scenario(vehicles=3, plant_reach="far", duration=1e5, dt=1e-3, speed=0.5,
+                     altitudes=alts)  # type: ignore[arg-type]  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -37,7 +37,6 @@ from flatswarm.runtime import (
 from flatswarm.runtime._exchange import lost
 from flatswarm.runtime._messages import WORLD
 from flatswarm.runtime._transport import free_endpoint
-from flatswarm.runtime._world import _World
 from flatswarm.systems import FarFieldOptions
 
 LAY = Layouts(r=4, m=2, q=0, K=3)
@@ -233,9 +232,8 @@ def _garbage(endpoint: str, run: str, seen: dict[str, Any], stop: threading.Even
         for k, blob in [*sent, *many]:
             session.put(k, blob)
         seen["sent"] = list(sent.values()) + [r for r, n in many.values() for _ in range(n)]
-    sent_event = seen.get("sent_event")
-    if sent_event is not None:
-        sent_event.set()
+    if "sent_event" in seen:
+        seen["sent_event"].set()
     while not stop.is_set():
         time.sleep(0.02)
     sub.undeclare()
@@ -249,31 +247,41 @@ def test_fly_n3_matches_simulate_and_survives_garbage(monkeypatch: pytest.Monkey
     sent_event = threading.Event()
     seen: dict[str, Any] = {"sent_event": sent_event}
     stop = threading.Event()
-    # the world holds tick 6's measurement until the garbage is out, then lets it drain: on a
-    # loaded machine the 94 ticks left could otherwise end before the vehicles read it (a CI
-    # run counted only the world's own rejection)
-    publish = _World.publish
+    # the world holds after tick 5's step, before tick 6's measurement (no deadline runs then),
+    # until the garbage is out, then lets it drain: on a loaded machine the ticks left could
+    # otherwise end before the vehicles read it (a CI run counted only the world's rejection)
+    from flatswarm.runtime._program import Program
 
-    def held(self: _World, tick: int, *args: Any, **kwargs: Any) -> Any:
-        if tick == 6 and sent_event.wait(60):
+    world_tick = Program.world_tick
+
+    def held(self: Program, X: Any, U: Any, alive: Any, k: int, *args: Any) -> Any:
+        out = world_tick(self, X, U, alive, k, *args)
+        if k == 5 and sent_event.wait(60):
             time.sleep(0.5)
-        return publish(self, tick, *args, **kwargs)
+        return out
 
-    monkeypatch.setattr(_World, "publish", held)
-    th = threading.Thread(target=_garbage, args=(endpoint, run, seen, stop), daemon=True)
+    monkeypatch.setattr(Program, "world_tick", held)
+
+    def garbage() -> None:
+        try:
+            _garbage(endpoint, run, seen, stop)
+        finally:  # whatever happened, the world is not held for nothing
+            sent_event.set()
+
+    th = threading.Thread(target=garbage, daemon=True)
     th.start()
     try:
         res = fly(scenario_setup(sc), FlightOptions(run_id=run, listen=endpoint))
     finally:
         stop.set()
         th.join(30)
+    assert "sent" in seen, "the outside session never saw the run start"
     ref = simulate(sc, record=True)
     assert res.states.shape == ref.states.shape == (100, 3, 4, 2)
     assert np.max(np.abs(res.states - ref.states)) <= 1e-9
     assert f"{res.e_pos:.6g}" == f"{ref.e_pos:.6g}"
     assert np.allclose(res.e_pos_per_vehicle, ref.e_pos_per_vehicle, rtol=1e-6)
     # every garbage message was dropped and counted under its reason, none trusted
-    assert "sent" in seen, "the outside session never saw the run start"
     rejected: dict[str, int] = {}
     for kind in res.stats["messages"].values():
         for r, n in kind["rejected_by"].items():

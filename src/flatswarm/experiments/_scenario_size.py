@@ -33,7 +33,7 @@ def budget() -> float:
         phys = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (AttributeError, ValueError, OSError):
         phys = 0
-    return max(float(MEMORY_BUDGET), MEMORY_FRACTION * float(phys))
+    return max(float(MEMORY_BUDGET), MEMORY_FRACTION * float(phys))  # physical, not available
 
 
 class Estimate(NamedTuple):
@@ -71,24 +71,29 @@ def estimate(sc: Scenario) -> Estimate:
 
 
 def far_mesh_bytes(sc: Scenario) -> float:
-    """The far field's mesh [bytes], where the plant has one: the default mesh
-    (``FarFieldOptions``) for the planar layout's extent over the run (its width v·T plus the
-    columns, its height the layers plus the stagger, or the explicit ``altitudes``;
-    ``Scenario``'s layout), 0 otherwise."""
+    """The far field's mesh [bytes], where the plant has one, 0 otherwise: the mesh of the
+    default options (``FarFieldOptions()``; ``simulate(far=...)`` may lay another) for the
+    planar layout's extent over the run (``Scenario``'s layout): its width v·T plus the columns,
+    its height the layers plus the stagger, or the explicit ``altitudes``, plus every climb's
+    rise."""
     from ..systems._farfield import FarFieldOptions, mesh_plan
     from ._reach import far_field_on
 
     if not far_field_on(sc.plant_reach, sc.vehicles, sc.vehicle):
         return 0.0
-    C, L = sc.columns, sc.layers
+    C, L = min(sc.columns, sc.vehicles), sc.layers
     width = sc.speed * sc.duration * (L > 1) + sc.column_spacing * (C - 1)
     height = sc.spacing * (L - 1) + sc.stagger * (C - 1)
-    if sc.altitudes:
-        height = max(sc.altitudes) - min(sc.altitudes)
+    alts = sc.altitudes
+    if isinstance(alts, tuple) and alts and all(isinstance(a, float) for a in alts):
+        height = max(alts) - min(alts)  # (unchecked altitudes reach here from check_time's text)
+    height += sum(abs(c[1]) for c in sc.climbs)  # a bound: each climb may widen it
     try:
         _, (Sx, Sy) = mesh_plan((width, height), FarFieldOptions())
-    except FlatswarmError:
-        return 0.0  # no mesh fits: the plant refuses the run when it is built, naming the limit
+    except (FlatswarmError, OverflowError, ValueError):
+        # no mesh fits (the plant refuses the run when it is built, naming the limit), or a
+        # layout of 1e307 m, whose per-vehicle term is past any budget already
+        return 0.0
     return float(FAR_BYTES_PER_PADDED_CELL * Sx * Sy)
 
 
