@@ -115,7 +115,6 @@ def far_plant(sc: Scenario, near: Coupling, options: FarFieldOptions | None) -> 
 def far_trim(net: RemainderPlant, X0: Array, accel: Array) -> Array:
     """X0 with thrust and attitude re-trimmed (``systems._farfield.trim``) so that the whole
     plant, near part and remainder, gives the reference's acceleration ``accel`` (N, m)."""
-    zero = jnp.zeros((net.n, net.m))
     vf, P, rem = net.maps()[2], net.params, net.remainder
     assert rem is not None
     cells = None if net.coupling is None else net.coupling.neighbours
@@ -124,6 +123,7 @@ def far_trim(net: RemainderPlant, X0: Array, accel: Array) -> Array:
     def trimmed(X0: Array, accel: Array) -> Array:
         # The trim moves no vehicle: one neighbour list serves all its passes.
         nb = None if cells is None else cells(X0[:, 0])
+        zero = jnp.zeros(accel.shape, X0.dtype)  # made inside: no (N, m) constant to embed
         return trim(X0, accel, lambda X: vf(X, zero, P, None, nb) + rem(X, P), P["mass"])
 
     return trimmed(X0, accel)

@@ -177,7 +177,7 @@ class FarField:
         reach, taper: the near part's reach and taper widths [m].
         options: the mesh's :class:`FarFieldOptions`.
         shape: (M_x, M_y) cells; padded: the FFT's zero-padded shape (≥ 2M − 1 each).
-        kernel_hat: rfft2 of the far kernel on the padded grid.
+        kernel_hat: rfft2 of the far kernel on the padded grid, transposed: (S_y/2 + 1, S_x).
     """
 
     params: QuadrotorParams
@@ -227,9 +227,12 @@ class FarField:
         only, both ways: it halves (M_x ≈ S_x/2), which saves about a quarter of a full rfft2
         and irfft2."""
         (Mx, My), (Sx, Sy) = self.shape, self.padded
-        A = jnp.fft.fft(jnp.fft.rfft(rho, n=Sy, axis=1), n=Sx, axis=0)
-        B = jnp.fft.ifft(A * self.kernel_hat, axis=0)[:Mx]
-        return jnp.fft.irfft(B, n=Sy, axis=1)[:, :My]
+        # Along x in the transposed layout, where the kernel is stored: embedded as a constant
+        # in the other layout, XLA folds its transpose at compile time (5 s at 10^5 vehicles).
+        # The barrier keeps XLA from folding anything else into the constant.
+        At = jnp.fft.fft(jnp.fft.rfft(rho, n=Sy, axis=1).T, n=Sx, axis=1)
+        Bt = jnp.fft.ifft(At * jax.lax.optimization_barrier(self.kernel_hat), axis=1)[:, :Mx]
+        return jnp.fft.irfft(Bt.T, n=Sy, axis=1)[:, :My]
 
     #: The (order, axis) entries of Δ it writes: the vertical velocity's (order 2).
     ENTRIES = ((1, 1),)
@@ -335,7 +338,7 @@ def far_field(
         d = jnp.stack(jnp.meshgrid(-kx * hx, -ky * hy, indexing="ij"), axis=-1)
         G = far_kernel(d, params, (rx, ry), taper)
         G = jnp.where((jnp.abs(kx)[:, None] < Mx) & (jnp.abs(ky)[None, :] < My), G, 0.0)
-        return jnp.fft.rfft2(G)
+        return jnp.fft.rfft2(G).T  # (S_y/2 + 1, S_x): the layout _convolve multiplies in
 
     tw = (float(taper[0]), float(taper[1]))
     hat = transform(jnp.asarray(kx), jnp.asarray(ky))
